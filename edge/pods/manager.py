@@ -1,0 +1,539 @@
+"""The pod manager: finds pods, keeps one reader thread per pod, fits each pod's clock, buffers samples.
+
+    manager = PodManager(ManagerSettings(urls=("sim://127.0.0.1:7001",)), PodLocations.load())
+    manager.start()
+    frame = manager.samples_at(camera_times_s)   # {BodyLocation: Resampled}
+    manager.stop()
+
+Per link (a URL) one thread: open_pod -> PodClient.info() (serial, location) -> read_report loop ->
+decode -> clock fit -> the pod's ring buffer. Pods are keyed by serial, so a pod that disappears and
+comes back (replugged on another hidraw node, or a restarted simulator on the same URL) continues its
+own counters, its sequence-gap accounting and its buffer: the pipeline never stops for it. Explicit URLs
+are retried forever; enumerated USB pods are re-found by a periodic scan.
+
+This module does no USB, framing or filtering itself: transports, client, protocol, clock fit and
+resampling are their own modules.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.pods.client import PodClient
+from edge.pods.clock import ClockFit, ClockFitSettings
+from edge.pods.errors import PodDisconnected, PodError, PodTimeout, ProtocolError
+from edge.pods.locations import PodLocations
+from edge.pods.protocol import BodyLocation, InfoReport, SampleReport, decode_report
+from edge.pods.resample import DEFAULT_MAX_GAP_S, PodSeries, Resampled, resample
+from edge.pods.transport import PodTransport, enumerate_pods, open_pod
+
+log = logging.getLogger(__name__)
+
+SEQ_MODULO = 1 << 32
+DROPPED_COUNT_MODULO = 1 << 16
+# A report arriving up to this many seq behind the newest is late (reordered); further back, the pod rebooted.
+LATE_WINDOW_SAMPLES = 64
+
+
+@dataclass(frozen=True)
+class ManagerSettings:
+    """What the manager opens and how it buffers; defaults suit six 200 Hz pods."""
+
+    urls: tuple[str, ...] = ()
+    """Pods to open explicitly (simulators, I2C, a serial port); retried forever when they go away."""
+    scan_usb: bool = True
+    """Also attach every pod `enumerate_pods()` finds, rescanning every `scan_interval_s`."""
+    scan_interval_s: float = 1.0
+    retry_interval_s: float = 0.2
+    """Wait between attempts to (re)open an explicit URL."""
+    read_timeout_s: float = 0.2
+    """How long a reader waits for a report before checking whether it should stop."""
+    buffer_s: float = 30.0
+    """Seconds of samples each pod's ring buffer keeps (at the pod's highest rate, 200 Hz)."""
+    max_report_rate_hz: int = 200
+    max_gap_s: float = DEFAULT_MAX_GAP_S
+    """Resampling does not interpolate across holes longer than this."""
+    rate_window_s: float = 1.0
+    """Host-time window over which `stats().rate_hz` counts samples."""
+    clock: ClockFitSettings = field(default_factory=ClockFitSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("scan_interval_s", "retry_interval_s", "read_timeout_s", "buffer_s", "max_gap_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ManagerSettings.{name}={getattr(self, name)!r} must be > 0")
+        if not isinstance(self.urls, tuple):
+            raise ValueError(f"ManagerSettings.urls must be a tuple of URLs, got {self.urls!r}")
+
+    @property
+    def buffer_capacity_samples(self) -> int:
+        return int(self.buffer_s * self.max_report_rate_hz) + 1
+
+
+@dataclass(frozen=True)
+class PodStats:
+    """A snapshot of one pod's counters (cumulative since the manager first saw the pod)."""
+
+    serial: str
+    url: str
+    location: BodyLocation
+    connected: bool
+    info: InfoReport | None
+    received: int
+    """Input reports read from the link, good or bad."""
+    samples: int
+    """Reports decoded as SAMPLE and accepted."""
+    bad_by_reason: dict[str, int]
+    """Reports the decoder rejected, by ProtocolError.reason ("crc", "short", ...), plus "not_sample"."""
+    bad_frames: int
+    """Frames the link's framing dropped (broken COBS, wrong length), summed over connections."""
+    missing_samples: int
+    """Samples absent according to `seq` (gaps; across a reattach too, as long as the pod did not reboot)."""
+    pod_dropped: int
+    """Of those, the ones the pod says it dropped itself (dropped_count deltas, USB back-pressure)."""
+    late: int
+    """Reports that came after a later one (already counted missing, then taken back; not buffered)."""
+    duplicates: int
+    reconnects: int
+    """Times the pod came back after its link went away."""
+    reboots: int
+    """Times the pod's seq and clock started over (a power cycle or restarted simulator)."""
+    reboot_missing_samples_est: int
+    """Samples estimated lost across reboots, from the host-time gap and the report rate."""
+    outage_s: float
+    """Host time between the last sample before and the first after each interruption, summed."""
+    clock_drift_ppm: float
+    clock_resets: int
+    clock_warm: bool
+    rate_hz: float
+    """Samples per second received over the last `rate_window_s`."""
+    last_t_host_s: float | None
+
+    @property
+    def link_lost(self) -> int:
+        """Missing samples that the pod did send: lost or corrupted on the link."""
+        return self.missing_samples - self.pod_dropped
+
+    @property
+    def bad_reports(self) -> int:
+        return sum(self.bad_by_reason.values())
+
+
+@dataclass(frozen=True)
+class LatestSample:
+    serial: str
+    location: BodyLocation
+    t_host_s: float
+    sample: SampleReport
+
+
+@dataclass(frozen=True)
+class PodHistory:
+    """Every buffered sample of one pod, oldest first (N of them)."""
+
+    seq: np.ndarray  # (N,) int64
+    t_pod_us: np.ndarray  # (N,) int64
+    t_host_s: np.ndarray  # (N,) fitted host time of the sample (at the time it was received)
+    t_receive_s: np.ndarray  # (N,) host time the report was read from the link
+    series: PodSeries
+
+
+class _Ring:
+    """Fixed-capacity sample buffer in numpy arrays; the caller holds the pod's lock."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.count = 0
+        self._next = 0
+        self.seq = np.zeros(capacity, dtype=np.int64)
+        self.t_pod_us = np.zeros(capacity, dtype=np.int64)
+        self.t_host_s = np.zeros(capacity)
+        self.t_receive_s = np.zeros(capacity)
+        self.quat = np.zeros((capacity, 4))
+        self.acc = np.zeros((capacity, 3))
+        self.gyr = np.zeros((capacity, 3))
+
+    def push(self, sample: SampleReport, t_host_s: float, t_receive_s: float) -> None:
+        i = self._next
+        self.seq[i] = sample.seq
+        self.t_pod_us[i] = sample.t_pod_us
+        self.t_host_s[i] = t_host_s
+        self.t_receive_s[i] = t_receive_s
+        self.quat[i] = sample.quat_world_from_sensor
+        self.acc[i] = sample.acc_world_mps2
+        self.gyr[i] = sample.gyr_sensor_rps
+        self._next = (i + 1) % self.capacity
+        self.count = min(self.count + 1, self.capacity)
+
+    def last_t_host_s(self) -> float | None:
+        return float(self.t_host_s[self._next - 1]) if self.count else None
+
+    def history(self) -> PodHistory:
+        start = (self._next - self.count) % self.capacity
+        order = (start + np.arange(self.count)) % self.capacity
+        t_host_s = self.t_host_s[order]
+        # A clock refit after a reboot can put a new sample a hair before the last old one; keep the
+        # series strictly increasing for the resampler by dropping such samples from the view.
+        keep = np.ones(self.count, dtype=bool)
+        if self.count > 1:
+            keep[1:] = t_host_s[1:] > np.maximum.accumulate(t_host_s)[:-1]
+        order = order[keep]
+        series = PodSeries(
+            t_host_s=self.t_host_s[order],
+            quat_world_from_sensor=self.quat[order],
+            acc_world_mps2=self.acc[order],
+            gyr_sensor_rps=self.gyr[order],
+        )
+        return PodHistory(
+            self.seq[order], self.t_pod_us[order], series.t_host_s, self.t_receive_s[order], series
+        )
+
+
+class _PodState:
+    """Everything the manager knows about one pod (by serial); guarded by `lock`."""
+
+    def __init__(self, serial: str, settings: ManagerSettings) -> None:
+        self.serial = serial
+        self.lock = threading.Lock()
+        self.url = ""
+        self.connected = False
+        self.info: InfoReport | None = None
+        self.clock = ClockFit(settings.clock)
+        self.ring = _Ring(settings.buffer_capacity_samples)
+        self.latest: SampleReport | None = None
+        self.latest_t_host_s = 0.0
+        self.received = 0
+        self.samples = 0
+        self.bad_by_reason: Counter[str] = Counter()
+        self.bad_frames_closed = 0  # from links already closed
+        self.link: PodTransport | None = None
+        self.missing_samples = 0
+        self.pod_dropped = 0
+        self.late = 0
+        self.duplicates = 0
+        self.reconnects = 0
+        self.reboots = 0
+        self.reboot_missing_samples_est = 0
+        self.outage_s = 0.0
+        self.last_seq: int | None = None
+        self.last_t_pod_us = 0
+        self.last_dropped_count = 0
+        self.last_t_receive_s = 0.0
+        # Seqs received lately, to tell a duplicate from a late report (deque: bounded, oldest out).
+        self.recent_seqs: deque[int] = deque(maxlen=LATE_WINDOW_SAMPLES)
+        self.interrupted = False  # the link went away since the last sample
+
+
+class PodManager:
+    """Attaches pods, reads them on background threads, answers `samples_at` / `latest` / `stats`."""
+
+    def __init__(
+        self, settings: ManagerSettings | None = None, locations: PodLocations | None = None
+    ) -> None:
+        self.settings = settings or ManagerSettings()
+        self.locations = locations if locations is not None else PodLocations(path=None)
+        self._pods: dict[str, _PodState] = {}
+        self._pods_lock = threading.Lock()
+        self._links: dict[str, threading.Thread] = {}  # url -> its reader thread
+        self._stop = threading.Event()
+        self._scanner: threading.Thread | None = None
+
+    # --- lifecycle -------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start a reader per explicit URL and, if enabled, the USB scanner; returns immediately."""
+        for url in self.settings.urls:
+            self.add_url(url)
+        if self.settings.scan_usb:
+            self._scanner = threading.Thread(target=self._scan_loop, name="pod-scanner", daemon=True)
+            self._scanner.start()
+
+    def add_url(self, url: str, retry: bool = True) -> None:
+        """Attach the pod at `url` (no-op when a reader for it already runs)."""
+        with self._pods_lock:
+            thread = self._links.get(url)
+            if thread is not None and thread.is_alive():
+                return
+            thread = threading.Thread(
+                target=self._link_loop, args=(url, retry), name=f"pod {url}", daemon=True
+            )
+            self._links[url] = thread
+        thread.start()
+
+    def stop(self) -> None:
+        """Stop every reader and close every link (waits for the threads)."""
+        self._stop.set()
+        threads = list(self._links.values()) + ([self._scanner] if self._scanner else [])
+        for thread in threads:
+            thread.join(timeout=self.settings.read_timeout_s + 5.0)
+
+    def __enter__(self) -> PodManager:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def wait_for_pods(self, count: int, timeout_s: float) -> bool:
+        """Block until `count` pods are connected and streaming, or `timeout_s` passes."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            streaming = [s for s in self.stats().values() if s.connected and s.samples > 0]
+            if len(streaming) >= count:
+                return True
+            time.sleep(0.05)
+        return False
+
+    # --- queries ---------------------------------------------------------------------------------------
+
+    def client(self, serial: str) -> PodClient:
+        """A client over pod `serial`'s live link, for commands while samples keep flowing.
+
+        PodError when the pod is not connected now. The link stays owned by the manager: do not close it.
+        """
+        with self._pods_lock:
+            state = self._pods.get(serial)
+        link = state.link if state is not None else None
+        if link is None:
+            raise PodError(f"pod {serial} is not connected")
+        return PodClient(link)
+
+    def refresh_info(self, serial: str) -> InfoReport:
+        """Read INFO again over the live link (counters, measured IMU rate) and keep it."""
+        info = self.client(serial).info()
+        with self._pods_lock:
+            state = self._pods[serial]
+        with state.lock:
+            state.info = info
+        return info
+
+    def serials(self) -> list[str]:
+        with self._pods_lock:
+            return sorted(self._pods)
+
+    def location_of(self, serial: str) -> BodyLocation:
+        """pods.json wins; otherwise the location the pod itself reports (set by command, saved in flash)."""
+        assigned = self.locations.location_of(serial)
+        if assigned is not None:
+            return assigned
+        state = self._pods.get(serial)
+        if state is not None and state.info is not None:
+            return state.info.body_location
+        return BodyLocation.UNASSIGNED
+
+    def stats(self) -> dict[str, PodStats]:
+        """Counters of every pod seen so far, by serial."""
+        with self._pods_lock:
+            states = list(self._pods.values())
+        result = {}
+        now_rate_from = time.monotonic() - self.settings.rate_window_s
+        for state in states:
+            with state.lock:
+                link_frames = state.link.bad_frame_count if state.link is not None else 0
+                ring = state.ring
+                recent = 0
+                if ring.count:
+                    recent = int(np.count_nonzero(ring.t_receive_s[: ring.count] >= now_rate_from))
+                result[state.serial] = PodStats(
+                    serial=state.serial,
+                    url=state.url,
+                    location=BodyLocation.UNASSIGNED,
+                    connected=state.connected,
+                    info=state.info,
+                    received=state.received,
+                    samples=state.samples,
+                    bad_by_reason=dict(state.bad_by_reason),
+                    bad_frames=state.bad_frames_closed + link_frames,
+                    missing_samples=state.missing_samples,
+                    pod_dropped=state.pod_dropped,
+                    late=state.late,
+                    duplicates=state.duplicates,
+                    reconnects=state.reconnects,
+                    reboots=state.reboots,
+                    reboot_missing_samples_est=state.reboot_missing_samples_est,
+                    outage_s=state.outage_s,
+                    clock_drift_ppm=state.clock.drift_ppm,
+                    clock_resets=state.clock.reset_count,
+                    clock_warm=state.clock.is_warm,
+                    rate_hz=recent / self.settings.rate_window_s,
+                    last_t_host_s=ring.last_t_host_s(),
+                )
+        return {
+            serial: dataclasses.replace(s, location=self.location_of(serial)) for serial, s in result.items()
+        }
+
+    def latest(self) -> dict[str, LatestSample]:
+        """The newest sample of every pod that has sent one, by serial."""
+        with self._pods_lock:
+            states = list(self._pods.values())
+        out = {}
+        for state in states:
+            with state.lock:
+                if state.latest is None:
+                    continue
+                sample, t_host_s = state.latest, state.latest_t_host_s
+            out[state.serial] = LatestSample(state.serial, self.location_of(state.serial), t_host_s, sample)
+        return out
+
+    def history(self, serial: str) -> PodHistory:
+        """Every buffered sample of pod `serial` (KeyError if never seen)."""
+        with self._pods_lock:
+            state = self._pods[serial]
+        with state.lock:
+            return state.ring.history()
+
+    def samples_at(self, t_host_s: np.ndarray) -> dict[BodyLocation, Resampled]:
+        """Every located pod's samples resampled at the host times `t_host_s` (M,), with a valid mask."""
+        out: dict[BodyLocation, Resampled] = {}
+        for serial in self.serials():
+            location = self.location_of(serial)
+            if location is BodyLocation.UNASSIGNED:
+                continue
+            out[location] = resample(self.history(serial).series, t_host_s, self.settings.max_gap_s)
+        return out
+
+    # --- reader threads --------------------------------------------------------------------------------
+
+    def _scan_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                endpoints = enumerate_pods()
+            except (PodError, OSError) as exc:
+                log.warning("pod enumeration failed: %s", exc)
+                endpoints = []
+            for endpoint in endpoints:
+                # USB pods come back under a new device node: a fresh reader, attached by serial.
+                self.add_url(endpoint.url, retry=False)
+            self._stop.wait(self.settings.scan_interval_s)
+
+    def _link_loop(self, url: str, retry: bool) -> None:
+        while not self._stop.is_set():
+            try:
+                transport = open_pod(url)
+            except (PodError, OSError) as exc:
+                log.debug("cannot open %s: %s", url, exc)
+                if not retry:
+                    return
+                self._stop.wait(self.settings.retry_interval_s)
+                continue
+            try:
+                self._serve(url, transport)
+            except (PodError, OSError) as exc:
+                log.info("pod %s went away: %s", url, exc)
+            finally:
+                transport.close()
+            if not retry:
+                return
+            self._stop.wait(self.settings.retry_interval_s)
+
+    def _serve(self, url: str, transport: PodTransport) -> None:
+        info = _read_info(PodClient(transport))
+        state = self._attach(info, url, transport)
+        if state is None:
+            return
+        try:
+            self._read_loop(state, transport)
+        finally:
+            with state.lock:
+                state.connected = False
+                state.interrupted = True
+                state.bad_frames_closed += transport.bad_frame_count
+                state.link = None
+
+    def _attach(self, info: InfoReport, url: str, transport: PodTransport) -> _PodState | None:
+        with self._pods_lock:
+            state = self._pods.get(info.serial)
+            if state is None:
+                state = self._pods[info.serial] = _PodState(info.serial, self.settings)
+                log.info("pod %s attached at %s", info.serial, url)
+            elif state.connected:
+                # The same pod seen through a second link (e.g. hidraw and serial): keep the first.
+                log.info("pod %s already attached at %s; ignoring %s", info.serial, state.url, url)
+                return None
+            else:
+                state.reconnects += 1
+                log.info("pod %s re-attached at %s", info.serial, url)
+            with state.lock:
+                state.url, state.info, state.connected, state.link = url, info, True, transport
+        return state
+
+    def _read_loop(self, state: _PodState, transport: PodTransport) -> None:
+        while not self._stop.is_set():
+            try:
+                data = transport.read_report(self.settings.read_timeout_s)
+            except PodDisconnected:
+                return
+            if data is None:
+                continue
+            t_receive_s = time.monotonic()
+            with state.lock:
+                state.received += 1
+                try:
+                    report = decode_report(data)
+                except ProtocolError as exc:
+                    state.bad_by_reason[exc.reason] += 1
+                    continue
+                if not isinstance(report, SampleReport):
+                    state.bad_by_reason["not_sample"] += 1
+                    continue
+                self._accept(state, report, t_receive_s)
+
+    def _accept(self, state: _PodState, sample: SampleReport, t_receive_s: float) -> None:
+        """Sequence accounting, clock fit and buffering of one good sample (caller holds the lock)."""
+        if state.last_seq is not None:
+            delta = (sample.seq - state.last_seq) % SEQ_MODULO
+            went_back = delta >= SEQ_MODULO // 2
+            pod_clock_back = sample.t_pod_us < state.last_t_pod_us
+            if delta == 0 or sample.seq in state.recent_seqs:
+                state.duplicates += 1
+                return
+            if went_back and SEQ_MODULO - delta <= LATE_WINDOW_SAMPLES and pod_clock_back:
+                # An earlier report arriving after a later one: it was counted missing, take that back.
+                state.late += 1
+                state.missing_samples -= 1
+                state.recent_seqs.append(sample.seq)
+                return
+            if went_back or pod_clock_back:
+                self._note_reboot(state, t_receive_s)
+            else:
+                state.missing_samples += delta - 1
+                state.pod_dropped += (sample.dropped_count - state.last_dropped_count) % DROPPED_COUNT_MODULO
+                if state.interrupted:
+                    state.outage_s += max(0.0, t_receive_s - state.last_t_receive_s)
+        state.interrupted = False
+        state.recent_seqs.append(sample.seq)
+        state.last_seq = sample.seq
+        state.last_t_pod_us = sample.t_pod_us
+        state.last_dropped_count = sample.dropped_count
+        state.last_t_receive_s = t_receive_s
+        state.clock.update(sample.t_pod_us, t_receive_s)
+        t_host_s = state.clock.host_time_s(sample.t_pod_us)
+        state.ring.push(sample, t_host_s, t_receive_s)
+        state.latest, state.latest_t_host_s = sample, t_host_s
+        state.samples += 1
+
+    def _note_reboot(self, state: _PodState, t_receive_s: float) -> None:
+        # seq restarted: the missing count cannot come from seq, so estimate it from the time gap.
+        state.reboots += 1
+        gap_s = max(0.0, t_receive_s - state.last_t_receive_s)
+        state.outage_s += gap_s
+        rate_hz = state.info.report_rate_hz if state.info is not None else self.settings.max_report_rate_hz
+        state.reboot_missing_samples_est += max(0, round(gap_s * rate_hz) - 1)
+        state.clock.reset()
+        state.recent_seqs.clear()
+
+
+def _read_info(client: PodClient, attempts: int = 5) -> InfoReport:
+    """INFO, retried a few times: one answer corrupted or lost on a noisy link is no reason to give up."""
+    for _ in range(attempts - 1):
+        try:
+            return client.info()
+        except (ProtocolError, PodTimeout):
+            continue
+    return client.info()

@@ -1,0 +1,480 @@
+"""The pod manager over real sockets: sequence accounting with a scripted pod peer, the locations file,
+and (in test_manager_sim.py-style sections below) the issue's acceptance runs against real pod-sim processes.
+
+The scripted peer is a TCP server speaking the serial framing byte for byte (edge.pods.framing +
+edge.pods.protocol encoders), so the manager runs its real transport, client, decoder and threads; it
+lets a test send exactly the sequence an edge case needs (late, duplicate, rebooted, corrupted reports).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge.paths import pod_sim_binary
+from edge.pods.framing import Channel, FrameDecoder, encode_frame
+from edge.pods.locations import LocationsError, PodLocations
+from edge.pods.manager import ManagerSettings, PodManager
+from edge.pods.protocol import (
+    BodyLocation,
+    CalibFlags,
+    Hardware,
+    InfoReport,
+    LedCode,
+    ReportId,
+    SampleFlags,
+    SampleReport,
+)
+
+SERIAL = "5350AA0000000042"
+PERIOD_US = 5000
+
+
+def info_report(serial: str = SERIAL, location: BodyLocation = BodyLocation.HEAD) -> bytes:
+    return InfoReport(
+        fw_version=(0, 1, 0),
+        hardware=Hardware.SIMULATOR,
+        serial=serial,
+        body_location=location,
+        imu_who_am_i=0xE9,
+        report_rate_hz=200,
+        fusion_rate_hz=400,
+        measured_imu_rate_mhz=400_000,
+        uptime_ms=0,
+        usb_dropped_count=0,
+        i2c_error_count=0,
+        imu_reinit_count=0,
+        fifo_overflow_count=0,
+        calib_flags=CalibFlags(0),
+        status=LedCode.OK,
+        gyro_bias_rps=(0.0, 0.0, 0.0),
+        temperature_c=25.0,
+    ).encode()
+
+
+def sample_report(seq: int, t_pod_us: int, dropped_count: int = 0, angle_rad: float = 0.0) -> bytes:
+    return SampleReport(
+        seq=seq,
+        t_pod_us=t_pod_us,
+        flags=SampleFlags(0),
+        quat_world_from_sensor=(float(np.cos(angle_rad / 2)), 0.0, 0.0, float(np.sin(angle_rad / 2))),
+        acc_world_mps2=(float(seq), 0.0, 0.0),
+        gyr_sensor_rps=(0.0, 0.0, 0.0),
+        temperature_c=25.0,
+        dropped_count=dropped_count,
+        body_location=BodyLocation.HEAD,
+    ).encode()
+
+
+class ScriptedPod:
+    """A TCP peer that, per connection, answers INFO and sends one script of input reports at 200 Hz."""
+
+    def __init__(self, scripts: list[list[bytes]]) -> None:
+        self.scripts = scripts
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.done = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"sim://127.0.0.1:{self.port}"
+
+    def _serve(self) -> None:
+        for script in self.scripts:
+            conn, _ = self.server.accept()
+            stop = threading.Event()
+            threading.Thread(target=self._answer_features, args=(conn, stop), daemon=True).start()
+            time.sleep(0.2)  # let the host read INFO first, as a pod's stream starts with the link
+            for report in script:
+                conn.sendall(encode_frame(Channel.INPUT, report) if len(report) == 64 else report)
+                time.sleep(PERIOD_US / 1e6)
+            time.sleep(0.2)
+            stop.set()
+            conn.close()
+        self.done.set()
+
+    @staticmethod
+    def _answer_features(conn: socket.socket, stop: threading.Event) -> None:
+        decoder = FrameDecoder()
+        conn.settimeout(0.05)
+        while not stop.is_set():
+            try:
+                data = conn.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            for channel, body in decoder.feed(data):
+                if channel == Channel.GET_FEATURE and body[0] == ReportId.INFO:
+                    try:
+                        conn.sendall(encode_frame(Channel.FEATURE, info_report()))
+                    except OSError:
+                        return
+
+    def close(self) -> None:
+        self.server.close()
+
+
+@pytest.fixture
+def no_usb_settings() -> Iterator[ManagerSettings]:
+    yield ManagerSettings(scan_usb=False, retry_interval_s=0.05)
+
+
+def run_scripts(scripts: list[list[bytes]], settings: ManagerSettings) -> PodManager:
+    peer = ScriptedPod(scripts)
+    manager = PodManager(ManagerSettings(**{**settings.__dict__, "urls": (peer.url,)}))
+    manager.start()
+    try:
+        assert peer.done.wait(30.0), "the scripted pod did not finish"
+        time.sleep(0.3)
+    finally:
+        manager.stop()
+        peer.close()
+    return manager
+
+
+def test_seq_gaps_pod_drops_late_and_duplicates_are_counted(no_usb_settings: ManagerSettings) -> None:
+    # Sent order: 120 and 121 lost on the link; 171..175 dropped by the pod itself (its dropped_count
+    # goes 0 -> 5 across the hole); 150 arrives late, after 152; 130 twice in a row; 155 again after 163.
+    order = [s for s in range(100, 200) if s not in (120, 121, 150) and not 171 <= s <= 175]
+    order.insert(order.index(152) + 1, 150)
+    order.insert(order.index(130) + 1, 130)
+    order.insert(order.index(163) + 1, 155)
+    reports = [sample_report(s, s * PERIOD_US, dropped_count=5 if s > 170 else 0) for s in order]
+    manager = run_scripts([reports], no_usb_settings)
+    stats = manager.stats()[SERIAL]
+    assert stats.samples == 100 - 2 - 5 - 1
+    assert stats.late == 1
+    assert stats.missing_samples == 2 + 5
+    assert stats.pod_dropped == 5
+    assert stats.link_lost == 2
+    assert stats.duplicates == 2
+    assert stats.received == len(order)
+    assert stats.reboots == 0
+    history = manager.history(SERIAL)
+    assert history.seq.tolist() == [
+        s for s in range(100, 200) if s not in (120, 121, 150) and not 171 <= s <= 175
+    ]
+
+
+def test_corrupted_and_broken_frames_are_counted_by_reason(no_usb_settings: ManagerSettings) -> None:
+    reports = [sample_report(s, s * PERIOD_US) for s in range(50)]
+    bad_crc = bytearray(reports[10])
+    bad_crc[20] ^= 0x40
+    reports[10] = bytes(bad_crc)
+    reports[20] = b"\x05\x01\x02\x03\x00"  # a frame whose COBS says 5 bytes but holds 3: broken framing
+    manager = run_scripts([reports], no_usb_settings)
+    stats = manager.stats()[SERIAL]
+    assert stats.bad_by_reason == {"crc": 1}
+    assert stats.bad_frames == 1
+    assert stats.samples == 48
+    assert stats.missing_samples == 2  # seq 10 (bad crc) and 20 (lost in framing)
+
+
+def test_reattach_keeps_counting_and_a_reboot_is_detected(no_usb_settings: ManagerSettings) -> None:
+    first = [sample_report(s, 1_000_000 + s * PERIOD_US) for s in range(0, 100)]
+    # Same pod, link back without a reboot: seq and clock continue, 40 samples missed meanwhile.
+    second = [sample_report(s, 1_000_000 + s * PERIOD_US) for s in range(140, 240)]
+    # Then the pod reboots: seq and clock start over.
+    third = [sample_report(s, 10_000 + s * PERIOD_US) for s in range(0, 100)]
+    manager = run_scripts([first, second, third], no_usb_settings)
+    stats = manager.stats()[SERIAL]
+    assert stats.reconnects == 2
+    assert stats.missing_samples == 40
+    assert stats.reboots == 1
+    assert stats.samples == 300
+    assert stats.outage_s > 0.2
+    # The reboot gap is estimated from host time (the peer paused about 0.6 s: ~120 samples).
+    assert 60 <= stats.reboot_missing_samples_est <= 300
+    assert stats.location is BodyLocation.HEAD  # as the pod reports it, pods.json being empty
+
+
+def test_samples_at_uses_locations_and_flags_gaps(no_usb_settings: ManagerSettings, tmp_path: Path) -> None:
+    reports = [sample_report(s, s * PERIOD_US, angle_rad=s * 0.01) for s in range(200)]
+    peer = ScriptedPod([reports])
+    locations = PodLocations({SERIAL: BodyLocation.PELVIS}, path=tmp_path / "pods.json")
+    settings = ManagerSettings(**{**no_usb_settings.__dict__, "urls": (peer.url,)})
+    with PodManager(settings, locations) as manager:
+        assert peer.done.wait(30.0)
+        history = manager.history(SERIAL)
+        t_query_s = np.concatenate([history.t_host_s[[10, 50]] + 0.0025, [history.t_host_s[-1] + 1.0]])
+        frame = manager.samples_at(t_query_s)
+    peer.close()
+    assert set(frame) == {BodyLocation.PELVIS}
+    out = frame[BodyLocation.PELVIS]
+    assert out.valid.tolist() == [True, True, False]
+    # Half way between seq 10 and 11 (acc x carries the seq).
+    np.testing.assert_allclose(out.acc_world_mps2[:2, 0], [10.5, 50.5], atol=0.05)
+    yaw_rad = 2 * np.arctan2(out.quat_world_from_sensor[:2, 3], out.quat_world_from_sensor[:2, 0])
+    np.testing.assert_allclose(yaw_rad, [0.105, 0.505], atol=1e-3)
+
+
+# --- locations file -----------------------------------------------------------------------------------
+
+
+def test_locations_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "state" / "pods.json"
+    locations = PodLocations(path=path)
+    assert locations.assign("e6614103e7452d2f", BodyLocation.PELVIS) is None
+    locations.assign("E6614103E7452D30", BodyLocation.HEAD)
+    # Moving a location to another pod unassigns the first.
+    assert locations.assign("E6614103E7452D31", BodyLocation.HEAD) == "E6614103E7452D30"
+    locations.save()
+    assert json.loads(path.read_text()) == {
+        "version": 1,
+        "pods": {"E6614103E7452D2F": "pelvis", "E6614103E7452D31": "head"},
+    }
+    loaded = PodLocations.load(path)
+    assert loaded.items() == locations.items()
+    assert loaded.location_of("E6614103E7452D2F") is BodyLocation.PELVIS
+
+
+@pytest.mark.parametrize(
+    ("document", "named"),
+    [
+        ({"version": 1, "pods": {"E6614103E7452D2F": "elbow"}}, "'elbow'"),
+        ({"version": 1, "pods": {"XYZ": "head"}}, "'XYZ'"),
+        ({"version": 2, "pods": {}}, "version 2"),
+        ({"version": 1, "pods": {}, "extra": 1}, "'extra'"),
+        (
+            {"version": 1, "pods": {"E6614103E7452D2F": "head", "E6614103E7452D30": "head"}},
+            "E6614103E7452D30",
+        ),
+        ({"version": 1, "pods": {"E6614103E7452D2F": 3}}, "3"),
+    ],
+)
+def test_locations_file_errors_name_the_bad_value(tmp_path: Path, document: object, named: str) -> None:
+    path = tmp_path / "pods.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(LocationsError, match=named.replace("(", r"\(")) as info:
+        PodLocations.load(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_locations_file_is_empty_and_garbage_is_an_error(tmp_path: Path) -> None:
+    assert len(PodLocations.load(tmp_path / "absent.json")) == 0
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(LocationsError, match="bad.json"):
+        PodLocations.load(tmp_path / "bad.json")
+
+
+# --- acceptance: real pod-sim processes ----------------------------------------------------------------
+
+
+@dataclass
+class Sim:
+    """One real pod-sim process."""
+
+    proc: subprocess.Popen[str]
+    port: int
+    serial: str
+    truth_log: Path
+
+    @property
+    def url(self) -> str:
+        return f"sim://127.0.0.1:{self.port}"
+
+    def kill(self) -> None:
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+def launch_sim(tmp_path: Path, index: int, extra: list[str], truth_name: str, port: int = 0) -> Sim:
+    binary = pod_sim_binary()
+    assert binary is not None, "pod-sim is not built: cd firmware && cargo build --release -p pod-sim"
+    serial = f"53500000000000{index + 0xA0:02X}"
+    truth_log = tmp_path / truth_name
+    location = list(BodyLocation)[1 + index % 6].name.lower()
+    args = [str(binary), "--port", str(port), "--serial", serial, "--location", location]
+    proc = subprocess.Popen([*args, "--truth-log", str(truth_log), *extra], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    first = proc.stdout.readline().split()
+    assert first[:1] == ["LISTENING"], f"pod-sim said {first!r}"
+    return Sim(proc, int(first[1]), serial, truth_log)
+
+
+RUN_S = 10.0
+WARM_UP_S = 2.0
+CLOCK_TOLERANCE_S = 1e-3
+
+
+def read_truth(path: Path) -> dict[int, int]:
+    """seq -> t_host_ns (CLOCK_MONOTONIC at the simulated IMU sample) from a pod-sim truth log."""
+    rows = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
+    return {int(seq): int(t_host_ns) for seq, _t_pod_us, t_host_ns in rows}
+
+
+def clock_errors_s(
+    history_seq: np.ndarray, history_t_host_s: np.ndarray, truth: dict[int, int]
+) -> np.ndarray:
+    """Fitted host time minus true sample time, for every buffered sample after the warm-up."""
+    seqs = history_seq.tolist()
+    t_true_s = np.array([truth[s] * 1e-9 for s in seqs])
+    warm = t_true_s >= t_true_s[0] + WARM_UP_S
+    return (history_t_host_s - t_true_s)[warm]
+
+
+def truth_span(truth: dict[int, int], first_seq: int, last_seq: int) -> set[int]:
+    return {s for s in truth if first_seq <= s <= last_seq}
+
+
+def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None:
+    sims = [
+        launch_sim(tmp_path, i, ["--clock-ppm", "100", "--jitter-us", "500"], truth_name=f"truth{i}.csv")
+        for i in range(6)
+    ]
+    settings = ManagerSettings(urls=tuple(s.url for s in sims), scan_usb=False, retry_interval_s=0.05)
+    killed = sims[2]
+    try:
+        with PodManager(settings) as manager:
+            assert manager.wait_for_pods(6, timeout_s=10.0), manager.stats()
+            time.sleep(RUN_S / 2)
+            killed.kill()
+            time.sleep(0.5)
+            restarted = launch_sim(
+                tmp_path,
+                2,
+                ["--clock-ppm", "100", "--jitter-us", "500"],
+                truth_name="truth2-restarted.csv",
+                port=killed.port,
+            )
+            sims.append(restarted)
+            time.sleep(RUN_S / 2)
+            stats = manager.stats()
+            histories = {s.serial: manager.history(s.serial) for s in sims}
+    finally:
+        for sim in sims:
+            sim.stop()
+
+    report = []
+    for i, sim in enumerate(sims[:6]):
+        st = stats[sim.serial]
+        history = histories[sim.serial]
+        if sim is killed:
+            continue
+        truth = read_truth(sim.truth_log)
+        expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
+        got = set(history.seq.tolist())
+        arrived = len(got & expected) / len(expected)
+        errors = np.abs(clock_errors_s(history.seq, history.t_host_s, truth))
+        report.append((i, len(expected), arrived, errors.max() * 1e3, np.percentile(errors, 99) * 1e3))
+        assert len(expected) >= 0.95 * RUN_S * 200, f"pod {i}: only {len(expected)} samples generated"
+        assert arrived >= 0.999, f"pod {i}: {arrived:.4%} arrived"
+        # The other five lose nothing while one pod is killed and restarted.
+        assert got == expected and st.missing_samples == 0 and st.reconnects == 0, (i, st)
+        assert errors.max() < CLOCK_TOLERANCE_S, f"pod {i}: clock error {errors.max() * 1e3:.3f} ms"
+
+    # The killed pod: re-attached, its reboot seen, its gap counted.
+    st = stats[killed.serial]
+    assert st.reconnects == 1 and st.reboots == 1, st
+    truth_a, truth_b = read_truth(killed.truth_log), read_truth(restarted.truth_log)
+    history = histories[killed.serial]
+    restart_at = int(np.flatnonzero(np.diff(history.seq) < 0)[0]) + 1
+    seq_a, seq_b = history.seq[:restart_at], history.seq[restart_at:]
+    # Before the kill nothing was lost; after the restart nothing either.
+    assert set(seq_a.tolist()) == truth_span(truth_a, int(seq_a[0]), int(seq_a[-1]))
+    assert set(seq_b.tolist()) == truth_span(truth_b, int(seq_b[0]), int(seq_b[-1]))
+    assert st.missing_samples == 0
+    # The gap: sample slots between the last sample before the kill and the first after the restart.
+    true_gap_s = (truth_b[int(seq_b[0])] - truth_a[int(seq_a[-1])]) * 1e-9
+    true_gap_samples = round(true_gap_s * 200) - 1
+    assert abs(st.reboot_missing_samples_est - true_gap_samples) <= 2, (st, true_gap_samples)
+    assert st.outage_s == pytest.approx(true_gap_s, abs=0.02)
+    for seqs, t_host_s, truth in (
+        (seq_a, history.t_host_s[:restart_at], truth_a),
+        (seq_b, history.t_host_s[restart_at:], truth_b),
+    ):
+        errors = np.abs(clock_errors_s(seqs, t_host_s, truth))
+        assert errors.max() < CLOCK_TOLERANCE_S
+    for i, generated, arrived, max_ms, p99_ms in report:
+        print(
+            f"pod {i}: {generated} generated, {arrived:.4%} arrived, "
+            f"clock error max {max_ms:.3f} ms p99 {p99_ms:.3f} ms"
+        )
+    print(
+        f"killed pod: gap {true_gap_s * 1e3:.1f} ms = {true_gap_samples} samples, "
+        f"counted {st.reboot_missing_samples_est}"
+    )
+
+
+@pytest.mark.parametrize(
+    ("faults", "kind"),
+    [
+        (["--drop-prob", "0.03"], "lost"),
+        (["--corrupt-prob", "0.03"], "corrupted"),
+        (["--delay-prob", "0.02", "--jitter-us", "500", "--clock-ppm", "-80"], "delayed"),
+    ],
+)
+def test_fault_injection_is_counted_exactly(tmp_path: Path, faults: list[str], kind: str) -> None:
+    sim = launch_sim(tmp_path, 0, faults, truth_name="truth.csv")
+    settings = ManagerSettings(urls=(sim.url,), scan_usb=False)
+    try:
+        with PodManager(settings) as manager:
+            assert manager.wait_for_pods(1, timeout_s=10.0)
+            time.sleep(5.0)
+            st = manager.stats()[sim.serial]
+            history = manager.history(sim.serial)
+    finally:
+        sim.stop()
+    truth = read_truth(sim.truth_log)
+    expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
+    got = set(history.seq.tolist())
+    assert got <= expected
+    absent = len(expected - got)
+    assert st.missing_samples == absent
+    assert st.pod_dropped == 0 and st.duplicates == 0 and st.late == 0
+    if kind == "lost":
+        assert absent > 0 and st.bad_by_reason == {}
+    elif kind == "corrupted":
+        # Every absent report arrived corrupted and was counted; at most one more at each end of the span.
+        assert absent > 0 and absent <= st.bad_by_reason.get("crc", 0) <= absent + 2, st
+        assert set(st.bad_by_reason) == {"crc"}
+    else:
+        assert absent == 0
+        errors = np.abs(clock_errors_s(history.seq, history.t_host_s, truth))
+        assert errors.max() < CLOCK_TOLERANCE_S
+
+
+def test_link_drop_is_reattached_and_its_gap_counted_exactly(tmp_path: Path) -> None:
+    sim = launch_sim(tmp_path, 0, ["--disconnect-after-s", "2"], truth_name="truth.csv")
+    # The manager waits a while before reopening, so the pod really misses samples meanwhile.
+    settings = ManagerSettings(urls=(sim.url,), scan_usb=False, retry_interval_s=0.3)
+    try:
+        with PodManager(settings) as manager:
+            assert manager.wait_for_pods(1, timeout_s=10.0)
+            time.sleep(5.0)
+            st = manager.stats()[sim.serial]
+            history = manager.history(sim.serial)
+    finally:
+        sim.stop()
+    truth = read_truth(sim.truth_log)
+    expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
+    absent = len(expected - set(history.seq.tolist()))
+    assert st.reconnects == 1 and st.reboots == 0, st
+    assert absent > 0.2 * 200  # at least the retry interval's worth
+    assert st.missing_samples == absent
+    # With no host the pod drops its reports itself, and counts them: dropped_count tells us.
+    assert st.pod_dropped == absent
+    assert st.outage_s > 0.2
