@@ -20,6 +20,7 @@ from edge.pods.errors import CommandFailed, PodError
 from edge.pods.locations import PodLocations, parse_location
 from edge.pods.manager import LatestSample, ManagerSettings, PodManager, PodStats
 from edge.pods.protocol import BodyLocation, CommandStatus, SampleFlags
+from edge.pods.transport import enumerate_pods
 
 NO_PODS_HINT = (
     "no pods found. Check that each pod is plugged in with a data (not charge-only) USB cable and that "
@@ -30,7 +31,6 @@ NO_PODS_HINT = (
 )
 ATTACH_TIMEOUT_S = 3.0
 CALIBRATION_MIN_S, CALIBRATION_MAX_S = 0.5, 10.0
-SIM_LOCATIONS = [loc for loc in BodyLocation if loc is not BodyLocation.UNASSIGNED]
 
 
 def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -60,7 +60,7 @@ def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p = commands.add_parser("set-location", help="assign a pod to a body location (pod flash + pods.json)")
     common(p)
     p.add_argument("serial", help="the pod's serial (16 hex digits, see `sipose pods list`)")
-    p.add_argument("location", help=", ".join(loc.name.lower() for loc in SIM_LOCATIONS))
+    p.add_argument("location", help=", ".join(loc.name.lower() for loc in list(BodyLocation)[1:]))
     p.set_defaults(func=cmd_set_location)
 
     p = commands.add_parser("calibrate", help="gyro bias calibration of every pod (pods must be at rest)")
@@ -81,22 +81,18 @@ def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-a
 
 
 @contextlib.contextmanager
-def simulators(count: int) -> Iterator[list[str]]:
-    """Start `count` pod simulators (distinct serials and locations); yields their URLs."""
+def simulators(count: int, motion: str = "walk") -> Iterator[list[str]]:
+    """Start `count` pod simulators (distinct serials, the six body sites in order); yields their URLs."""
     if count <= 0:
         yield []
         return
-    from edge.pods.simulator import SimulatorError, start_simulator
+    from edge.pods.simulator import SimulatorError, start_sim_pods
 
-    sims = []
     try:
-        for i in range(count):
-            location = SIM_LOCATIONS[i % len(SIM_LOCATIONS)]
-            try:
-                serial = f"53500000000000{i + 1:02X}"
-                sims.append(start_simulator(serial=serial, location=location.name.lower()))
-            except SimulatorError as exc:
-                raise CliError(f"cannot start pod simulator {i + 1}: {exc}") from None
+        sims = start_sim_pods(count, motion=motion)
+    except SimulatorError as exc:
+        raise CliError(f"cannot start {count} pod simulator(s): {exc}") from None
+    try:
         yield [sim.url for sim in sims]
     finally:
         for sim in sims:
@@ -111,15 +107,19 @@ def running_manager(args: argparse.Namespace, urls: Sequence[str]) -> Iterator[P
     manager = PodManager(settings, locations)
     manager.start()
     try:
-        # USB pods are found by the first scan; explicit ones must each attach.
+        # Wait until every explicit URL and every pod USB lists now has attached (or the timeout).
+        expected = len(urls) + (len(enumerate_pods()) if settings.scan_usb else 0)
         deadline = time.monotonic() + ATTACH_TIMEOUT_S
         while time.monotonic() < deadline:
-            connected = [s for s in manager.stats().values() if s.connected]
-            if len(connected) >= len(urls) and (urls or connected or time.monotonic() > deadline - 2.0):
+            if sum(s.connected for s in manager.stats().values()) >= expected:
                 break
             time.sleep(0.05)
-        if not any(s.connected for s in manager.stats().values()):
+        attached = {s.url for s in manager.stats().values() if s.connected}
+        if not attached:
             raise CliError(NO_PODS_HINT, EXIT_NOT_FOUND)
+        for url in urls:
+            if url not in attached:
+                print(f"sipose: warning: no pod answered at {url}", file=sys.stderr)
         yield manager
     finally:
         manager.stop()
@@ -291,7 +291,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_flash(args: argparse.Namespace) -> int:
     from edge.pods.flash import flash_pod, image_version
-    from edge.pods.transport import enumerate_pods, open_pod
+    from edge.pods.transport import open_pod
 
     image_version(_existing(args.file))  # a bad image fails before any pod is touched
     candidates: list[tuple[str, str]] = []  # (url, serial)
@@ -303,6 +303,11 @@ def cmd_flash(args: argparse.Namespace) -> int:
             raise CliError(f"cannot reach pod {url}: {exc}", EXIT_NOT_FOUND) from None
     if not args.no_usb:
         candidates += [(e.url, e.serial) for e in enumerate_pods()]
+    # One pod may be listed twice (an explicit URL and USB): keep the first of each serial.
+    first_of_serial: dict[str, tuple[str, str]] = {}
+    for url, serial in candidates:
+        first_of_serial.setdefault(serial, (url, serial))
+    candidates = list(first_of_serial.values())
     if args.pod:
         candidates = [c for c in candidates if c[1] == args.pod.upper()]
     if not candidates:

@@ -17,6 +17,12 @@ if command -v rustup >/dev/null 2>&1; then
     done
 fi
 
+# pod-fw only builds for the thumb targets; its dependency-free logic is tested on the host.
+sample_clock_test="$FIRMWARE_DIR/target/pod-fw-host-tests/sample_clock"
+mkdir -p "$(dirname "$sample_clock_test")"
+rustc --edition 2021 --test -O "$FIRMWARE_DIR/pod-fw/src/sample_clock.rs" -o "$sample_clock_test"
+"$sample_clock_test" --quiet
+
 # The converter is a host binary of the firmware workspace.
 (cd "$FIRMWARE_DIR" && cargo build -p uf2 --release --quiet)
 

@@ -1,14 +1,17 @@
 """A faithful fake of an ICM-45686 on an I2C bus, behind smbus2's `SMBus` method signatures.
 
-What it models (DS-000577 register map, AN-000478 FIFO and start-up behaviour):
+What it models (DS-000577 register map, AN-000478 FIFO and start-up behaviour; the same model as the
+firmware's `pod-core/src/sim_bus.rs`, so host and firmware drivers are tested against one chip):
 - a 128-byte register file of user bank 0 with reset values, read-only WHO_AM_I = 0xE9, auto-incrementing
-  block reads except at FIFO_DATA, which streams bytes out of the FIFO;
-- MISC2.SOFT_RST: every register back to its reset value, FIFO emptied, and no answer (NACK) for 1 ms;
-- the FIFO, filling in real time at the configured ODR times (1 + clock_ppm) (the chip's own oscillator
-  is not exact) from a motion, once both sensors are in low-noise mode and FIFO_CONFIG3 enables it;
-  20-byte hi-res packets (or 16-byte ones without HIRES_EN), little-endian, the gyro marked "no data"
-  (0x8000) for its start-up time; stream mode keeps the newest packets and drops the oldest when full
-  (setting INT1_STATUS0.FIFO_FULL, cleared on read); FIFO_CONFIG2.FLUSH empties it;
+  block reads except at FIFO_DATA, which streams bytes out of the FIFO (an empty FIFO reads 0x80);
+- MISC2.SOFT_RST: every register back to its reset value, FIFO emptied, no answer (NACK) for 1 ms, then
+  RESET_DONE in INT1_STATUS0 (clear-on-read; other status bits only where INT1_CONFIG0 enables them);
+- the FIFO, filling in real time at the configured ODR times (1 + clock_ppm) (the chip's RC oscillator
+  is not exact) from a motion, once both sensors are in low-noise mode and FIFO_CONFIG3 enables accel,
+  gyro and FIFO; 16-byte little-endian packets (header 0x68, accel, gyro, 8-bit temperature, 16-bit
+  ODR-locked timestamp); the gyro reads "no data" (all axes 0x8000) for its start-up time; when full,
+  stop-on-full mode drops new samples and stream mode the oldest; FIFO_FULL is raised as it becomes
+  full; FLUSH empties it;
 - faults: `fail_next(n)` NACKs the next n transactions and `fail_for(seconds)` every transaction for a
   while, raising `OSError(EREMOTEIO)` as smbus2 does when the Linux adapter reports a NACK; `brown_out()`
   silently resets the register file (the chip keeps answering but stops producing data); a transaction to
@@ -34,6 +37,7 @@ import numpy as np
 
 WHO_AM_I = 0xE9
 REG_PWR_MGMT0 = 0x10
+REG_INT1_CONFIG0 = 0x16
 REG_FIFO_COUNT_0 = 0x12
 REG_FIFO_COUNT_1 = 0x13
 REG_FIFO_DATA = 0x14
@@ -46,25 +50,28 @@ REG_FIFO_CONFIG3 = 0x21
 REG_WHO_AM_I = 0x72
 REG_MISC2 = 0x7F
 
-# Reset values the fake assumes (sensors off, FIFO in bypass with 2 KiB depth, 800 Hz / max full scale).
+INT1_RESET_DONE = 0x80
+INT1_FIFO_FULL = 0x01
+# Reset values (sensors off, FIFO in bypass with 2 KiB depth, 800 Hz at max full scale, RESET_DONE enabled).
 RESET_VALUES = {
     REG_ACCEL_CONFIG0: 0x06,
     REG_GYRO_CONFIG0: 0x06,
     REG_FIFO_CONFIG0: 0x07,
+    REG_INT1_CONFIG0: INT1_RESET_DONE,
     REG_WHO_AM_I: WHO_AM_I,
 }
 READ_ONLY = {REG_WHO_AM_I, REG_FIFO_COUNT_0, REG_FIFO_COUNT_1, REG_FIFO_DATA, REG_INT1_STATUS0}
 ODR_HZ_BY_CODE = {0x3: 6400, 0x4: 3200, 0x5: 1600, 0x6: 800, 0x7: 400, 0x8: 200, 0x9: 100, 0xA: 50, 0xB: 25}
 FIFO_BYTES = 2048
-HIRES_PACKET = 20
-LOWRES_PACKET = 16
-HIRES_CAPACITY = 104
+PACKET_LEN = 16
+FIFO_CAPACITY_PACKETS = FIFO_BYTES // PACKET_LEN
 SOFT_RESET_BUSY_S = 0.001
 GYRO_STARTUP_S = 0.035  # the gyro's start-up: its FIFO axes read "no data" until then
 I2C_SMBUS_BLOCK_MAX = 32
 G_MPS2 = 9.80665
 ACC_FS_G = (32, 16, 8, 4, 2)  # by ACCEL_UI_FS_SEL
 GYR_FS_DPS = (4000, 2000, 1000, 500, 250, 125, 62.5, 31.25, 15.625)  # by GYRO_UI_FS_SEL
+NO_DATA = -32768
 
 
 # --- motions: truth as a function of time ------------------------------------------------------------
@@ -200,7 +207,6 @@ class FakeIcm45686Bus:
             self._transaction(i2c_addr)
             if register == REG_FIFO_DATA:
                 return [self._pop_fifo_byte() for _ in range(length)]
-            # FIFO_COUNT is latched when its low byte is read, so a 2-byte read is consistent.
             return [self._read_register((register + i) & 0x7F) for i in range(length)]
 
     def close(self) -> None:
@@ -227,10 +233,11 @@ class FakeIcm45686Bus:
             self.regs[reg] = value
         self.regs[REG_WHO_AM_I] = self.who_am_i
         self.fifo = bytearray()
-        self._fifo_packet_size = HIRES_PACKET
+        self._status_pending = INT1_RESET_DONE
         self._running_since_ns: int | None = None
         self._produced = 0
-        self._gyro_on_ns = 0
+        self._timestamp_ticks = 0
+        self.lost_samples = 0
 
     def _sensors_streaming(self) -> bool:
         pwr = self.regs[REG_PWR_MGMT0]
@@ -252,27 +259,23 @@ class FakeIcm45686Bus:
             return
         odr_hz = self._odr_hz()
         due = int((now_ns - self._running_since_ns) * 1e-9 * odr_hz)
-        # Beyond one FIFO's worth, older packets would be dropped anyway: only build what survives.
-        capacity = self._capacity_packets()
-        skip = max(0, due - self._produced - capacity)
-        self._produced += skip
         while self._produced < due:
             self._produced += 1
             t_ns = self._running_since_ns + int(self._produced / odr_hz * 1e9)
-            self._push_packet(self._packet(t_ns))
+            self._produce(t_ns)
 
-    def _capacity_packets(self) -> int:
-        return HIRES_CAPACITY if self._fifo_packet_size == HIRES_PACKET else FIFO_BYTES // LOWRES_PACKET
-
-    def _push_packet(self, packet: bytes) -> None:
-        size = len(packet)
-        if size != self._fifo_packet_size:
-            self.fifo.clear()
-            self._fifo_packet_size = size
-        if len(self.fifo) // size >= self._capacity_packets():
-            del self.fifo[:size]  # stream mode: the oldest packet is lost
-            self.regs[REG_INT1_STATUS0] |= 0x01
-        self.fifo += packet
+    def _produce(self, t_ns: int) -> None:
+        nominal_hz = ODR_HZ_BY_CODE.get(self.regs[REG_GYRO_CONFIG0] & 0x0F, 800)
+        # The FIFO timestamp is ODR-locked: a fixed step per sample, in nominal microseconds.
+        self._timestamp_ticks = (self._timestamp_ticks + int(1e6 / nominal_hz)) & 0xFFFF
+        if len(self.fifo) // PACKET_LEN >= FIFO_CAPACITY_PACKETS:
+            self.lost_samples += 1
+            if self.regs[REG_FIFO_CONFIG0] >> 6 != 1:
+                return  # stop-on-full: the new sample is lost
+            del self.fifo[:PACKET_LEN]  # stream mode: the oldest one is
+        self.fifo += self._packet(t_ns)
+        if len(self.fifo) // PACKET_LEN == FIFO_CAPACITY_PACKETS:
+            self._status_pending |= INT1_FIFO_FULL  # an event: raised as the FIFO becomes full
 
     def _packet(self, t_ns: int) -> bytes:
         t_s = (t_ns - self.t0_ns) * 1e-9
@@ -280,52 +283,40 @@ class FakeIcm45686Bus:
         acc = self.motion.acc_sensor_mps2(t_s)
         gyr = gyr + np.array([self._rng.gauss(0.0, self.gyr_noise_rps) for _ in range(3)])
         acc = acc + np.array([self._rng.gauss(0.0, self.acc_noise_mps2) for _ in range(3)])
-        gyro_ready = (
-            t_ns - self._running_since_ns >= GYRO_STARTUP_S * 1e9 if self._running_since_ns else False
-        )
-        hires = bool(self.regs[REG_FIFO_CONFIG3] & 0x08)
-        timestamp = (t_ns // 1000) & 0xFFFF
-        if hires:
-            acc_lsb = [self._quantize(a / G_MPS2 * 16384.0, 20) for a in acc]
-            gyr_lsb = [self._quantize(math.degrees(g) * 131.072, 20) for g in gyr]
-            acc_hi = [v >> 4 for v in acc_lsb]
-            gyr_hi = [v >> 4 if gyro_ready else -32768 for v in gyr_lsb]
-            ext = [((a & 0xF) << 4) | (g & 0xF) for a, g in zip(acc_lsb, gyr_lsb, strict=True)]
-            temp = self._quantize((self.temperature_c - 25.0) * 128.0, 16)
-            return struct.pack("<B3h3hhH3B", 0x70 | 0x08, *acc_hi, *gyr_hi, temp, timestamp, *ext)
+        assert self._running_since_ns is not None
+        gyro_ready = t_ns - self._running_since_ns >= GYRO_STARTUP_S * 1e9
         acc_fs = ACC_FS_G[min((self.regs[REG_ACCEL_CONFIG0] >> 4) & 0x7, 4)]
         gyr_fs = GYR_FS_DPS[min(self.regs[REG_GYRO_CONFIG0] >> 4, 8)]
-        acc16 = [self._quantize(a / G_MPS2 * 32768.0 / acc_fs, 16) for a in acc]
-        gyr16 = [
-            self._quantize(math.degrees(g) * 32768.0 / gyr_fs, 16) if gyro_ready else -32768 for g in gyr
-        ]
-        temp8 = self._quantize((self.temperature_c - 25.0) * 2.0, 8)
-        return struct.pack("<B3h3hbH", 0x60 | 0x08, *acc16, *gyr16, temp8, timestamp)
+        # Saturation shows as +-32767; -32768 on all three axes is reserved for "no data".
+        acc16 = [self._quantize(a / G_MPS2 * 32768.0 / acc_fs) for a in acc]
+        gyr16 = (
+            [self._quantize(math.degrees(g) * 32768.0 / gyr_fs) for g in gyr] if gyro_ready else [NO_DATA] * 3
+        )
+        temp8 = max(-128, min(127, round((self.temperature_c - 25.0) * 2.0)))
+        return struct.pack("<B3h3hbH", 0x68, *acc16, *gyr16, temp8, self._timestamp_ticks)
 
     @staticmethod
-    def _quantize(value: float, bits: int) -> int:
-        top = (1 << (bits - 1)) - 1
-        return max(-top - 1, min(top, int(round(value))))
+    def _quantize(value: float) -> int:
+        return max(-32767, min(32767, int(round(value))))
 
     def _pop_fifo_byte(self) -> int:
         if not self.fifo:
-            return 0xFF  # an empty FIFO reads as 0xFF bytes (an invalid header)
+            return 0x80  # reading an empty FIFO returns the "no data" pattern
         value = self.fifo[0]
         del self.fifo[0]
         return value
 
     def _read_register(self, register: int) -> int:
+        count = len(self.fifo) // PACKET_LEN
         if register == REG_FIFO_COUNT_0:
-            count = len(self.fifo) // self._fifo_packet_size
-            self._latched_count_hi = count >> 8
             return count & 0xFF
         if register == REG_FIFO_COUNT_1:
-            return getattr(self, "_latched_count_hi", (len(self.fifo) // self._fifo_packet_size) >> 8)
+            return count >> 8
         if register == REG_FIFO_DATA:
             return self._pop_fifo_byte()
         if register == REG_INT1_STATUS0:
-            value = self.regs[register]
-            self.regs[register] = 0
+            value = self._status_pending & (self.regs[REG_INT1_CONFIG0] | INT1_RESET_DONE)
+            self._status_pending = 0
             return value
         return self.regs[register]
 

@@ -1,5 +1,5 @@
 """The pod manager over real sockets: sequence accounting with a scripted pod peer, the locations file,
-and (in test_manager_sim.py-style sections below) the issue's acceptance runs against real pod-sim processes.
+and the issue's acceptance runs against real pod-sim processes (edge.pods.simulator).
 
 The scripted peer is a TCP server speaking the serial framing byte for byte (edge.pods.framing +
 edge.pods.protocol encoders), so the manager runs its real transport, client, decoder and threads; it
@@ -9,19 +9,15 @@ lets a test send exactly the sequence an edge case needs (late, duplicate, reboo
 from __future__ import annotations
 
 import json
-import signal
 import socket
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from edge.paths import pod_sim_binary
 from edge.pods.framing import Channel, FrameDecoder, encode_frame
 from edge.pods.locations import LocationsError, PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
@@ -35,6 +31,7 @@ from edge.pods.protocol import (
     SampleFlags,
     SampleReport,
 )
+from edge.pods.simulator import SimPod
 
 SERIAL = "5350AA0000000042"
 PERIOD_US = 5000
@@ -190,13 +187,13 @@ def test_reattach_keeps_counting_and_a_reboot_is_detected(no_usb_settings: Manag
     # Same pod, link back without a reboot: seq and clock continue, 40 samples missed meanwhile.
     second = [sample_report(s, 1_000_000 + s * PERIOD_US) for s in range(140, 240)]
     # Then the pod reboots: seq and clock start over.
-    third = [sample_report(s, 10_000 + s * PERIOD_US) for s in range(0, 100)]
+    third = [sample_report(s, 10_000 + s * PERIOD_US) for s in range(0, 200)]
     manager = run_scripts([first, second, third], no_usb_settings)
     stats = manager.stats()[SERIAL]
     assert stats.reconnects == 2
     assert stats.missing_samples == 40
     assert stats.reboots == 1
-    assert stats.samples == 300
+    assert stats.samples == 400
     assert stats.outage_s > 0.2
     # The reboot gap is estimated from host time (the peer paused about 0.6 s: ~120 samples).
     assert 60 <= stats.reboot_missing_samples_est <= 300
@@ -275,44 +272,17 @@ def test_missing_locations_file_is_empty_and_garbage_is_an_error(tmp_path: Path)
 # --- acceptance: real pod-sim processes ----------------------------------------------------------------
 
 
-@dataclass
-class Sim:
-    """One real pod-sim process."""
-
-    proc: subprocess.Popen[str]
-    port: int
-    serial: str
-    truth_log: Path
-
-    @property
-    def url(self) -> str:
-        return f"sim://127.0.0.1:{self.port}"
-
-    def kill(self) -> None:
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(timeout=10)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.kill()
-
-
-def launch_sim(tmp_path: Path, index: int, extra: list[str], truth_name: str, port: int = 0) -> Sim:
-    binary = pod_sim_binary()
-    assert binary is not None, "pod-sim is not built: cd firmware && cargo build --release -p pod-sim"
-    serial = f"53500000000000{index + 0xA0:02X}"
-    truth_log = tmp_path / truth_name
-    location = list(BodyLocation)[1 + index % 6].name.lower()
-    args = [str(binary), "--port", str(port), "--serial", serial, "--location", location]
-    proc = subprocess.Popen([*args, "--truth-log", str(truth_log), *extra], stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    first = proc.stdout.readline().split()
-    assert first[:1] == ["LISTENING"], f"pod-sim said {first!r}"
-    return Sim(proc, int(first[1]), serial, truth_log)
+def launch_sim(
+    tmp_path: Path, index: int, extra: dict[str, object], truth_name: str, port: int = 0
+) -> SimPod:
+    """A real pod-sim process with a truth log; serial and location by `index`."""
+    return SimPod(
+        f"53500000000000{index + 0xA0:02X}",
+        list(BodyLocation)[1 + index % 6],
+        port=port,
+        truth_log=tmp_path / truth_name,
+        **extra,  # type: ignore[arg-type]
+    ).start()
 
 
 RUN_S = 10.0
@@ -342,7 +312,7 @@ def truth_span(truth: dict[int, int], first_seq: int, last_seq: int) -> set[int]
 
 def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None:
     sims = [
-        launch_sim(tmp_path, i, ["--clock-ppm", "100", "--jitter-us", "500"], truth_name=f"truth{i}.csv")
+        launch_sim(tmp_path, i, {"clock_ppm": 100.0, "jitter_us": 500.0}, truth_name=f"truth{i}.csv")
         for i in range(6)
     ]
     settings = ManagerSettings(urls=tuple(s.url for s in sims), scan_usb=False, retry_interval_s=0.05)
@@ -356,7 +326,7 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
             restarted = launch_sim(
                 tmp_path,
                 2,
-                ["--clock-ppm", "100", "--jitter-us", "500"],
+                {"clock_ppm": 100.0, "jitter_us": 500.0},
                 truth_name="truth2-restarted.csv",
                 port=killed.port,
             )
@@ -400,14 +370,15 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
     # The gap: sample slots between the last sample before the kill and the first after the restart.
     true_gap_s = (truth_b[int(seq_b[0])] - truth_a[int(seq_a[-1])]) * 1e-9
     true_gap_samples = round(true_gap_s * 200) - 1
-    assert abs(st.reboot_missing_samples_est - true_gap_samples) <= 2, (st, true_gap_samples)
-    assert st.outage_s == pytest.approx(true_gap_s, abs=0.02)
-    for seqs, t_host_s, truth in (
-        (seq_a, history.t_host_s[:restart_at], truth_a),
-        (seq_b, history.t_host_s[restart_at:], truth_b),
+    assert abs(st.reboot_missing_samples_est - true_gap_samples) <= 1, (st, true_gap_samples)
+    assert st.outage_s == pytest.approx(true_gap_s, abs=CLOCK_TOLERANCE_S * 2)
+    for part, seqs, t_host_s, truth in (
+        ("before the kill", seq_a, history.t_host_s[:restart_at], truth_a),
+        ("after the restart", seq_b, history.t_host_s[restart_at:], truth_b),
     ):
         errors = np.abs(clock_errors_s(seqs, t_host_s, truth))
-        assert errors.max() < CLOCK_TOLERANCE_S
+        report.append((2, len(seqs), 1.0, errors.max() * 1e3, np.percentile(errors, 99) * 1e3))
+        assert errors.max() < CLOCK_TOLERANCE_S, f"killed pod {part}: {errors.max() * 1e3:.3f} ms"
     for i, generated, arrived, max_ms, p99_ms in report:
         print(
             f"pod {i}: {generated} generated, {arrived:.4%} arrived, "
@@ -422,12 +393,12 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
 @pytest.mark.parametrize(
     ("faults", "kind"),
     [
-        (["--drop-prob", "0.03"], "lost"),
-        (["--corrupt-prob", "0.03"], "corrupted"),
-        (["--delay-prob", "0.02", "--jitter-us", "500", "--clock-ppm", "-80"], "delayed"),
+        ({"drop_prob": 0.03}, "lost"),
+        ({"corrupt_prob": 0.03}, "corrupted"),
+        ({"delay_prob": 0.02, "jitter_us": 500.0, "clock_ppm": -80.0}, "delayed"),
     ],
 )
-def test_fault_injection_is_counted_exactly(tmp_path: Path, faults: list[str], kind: str) -> None:
+def test_fault_injection_is_counted_exactly(tmp_path: Path, faults: dict[str, object], kind: str) -> None:
     sim = launch_sim(tmp_path, 0, faults, truth_name="truth.csv")
     settings = ManagerSettings(urls=(sim.url,), scan_usb=False)
     try:
@@ -458,7 +429,7 @@ def test_fault_injection_is_counted_exactly(tmp_path: Path, faults: list[str], k
 
 
 def test_link_drop_is_reattached_and_its_gap_counted_exactly(tmp_path: Path) -> None:
-    sim = launch_sim(tmp_path, 0, ["--disconnect-after-s", "2"], truth_name="truth.csv")
+    sim = launch_sim(tmp_path, 0, {"disconnect_after_s": 2.0}, truth_name="truth.csv")
     # The manager waits a while before reopening, so the pod really misses samples meanwhile.
     settings = ManagerSettings(urls=(sim.url,), scan_usb=False, retry_interval_s=0.3)
     try:

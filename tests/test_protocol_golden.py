@@ -106,6 +106,9 @@ def compare_fields(decoded: Any, data: bytes, fields: dict[str, Any], name: str)
             assert data[1] == expected, where
         elif key == "temperature_cdeg":
             assert round(decoded.temperature_c * 100) == expected, where
+        elif key == "temperature_c":
+            # Derived, not on the wire: Rust divides in f32, Python in f64; they agree once rounded to f32.
+            assert as_f32(decoded.temperature_c) == as_f32(expected), f"{where}: {decoded.temperature_c}"
         elif key == "crc16":
             assert struct.unpack_from("<H", data, 62)[0] == expected, where
         else:

@@ -108,54 +108,73 @@ def opened():
 # --- driver ----------------------------------------------------------------------------------------
 
 
+def packet(
+    acc: list[int], gyr: list[int], temp_half_c: int = 10, ticks: int = 1234, header: int = 0x68
+) -> bytes:
+    return struct.pack("<B3h3hbH", header, *acc, *gyr, temp_half_c, ticks)
+
+
 def test_decode_hand_built_packet():
-    # +1 g on x (16384 LSB), -0.5 g on z; 100 dps on gyro y (13107.2 -> 13107 LSB), 30 degC.
-    acc = [16384, 0, -8192]
-    gyr = [0, 13107, -1]
-    ext = [((a & 0xF) << 4) | (g & 0xF) for a, g in zip(acc, gyr, strict=True)]
-    packet = struct.pack("<B3h3hhH3B", 0x78, *(a >> 4 for a in acc), *(g >> 4 for g in gyr), 640, 1234, *ext)
-    sample = icm45686.decode_fifo_packet(packet)
-    assert sample is not None
+    # +1 g on x (1024 LSB at +-32 g), -0.5 g on z; 100 dps on gyro y (819.2 -> 819 LSB at +-4000 dps).
+    sample = icm45686.decode_fifo_packet(packet([1024, 0, -512], [0, 819, -1], temp_half_c=10))
+    assert sample.valid
     assert sample.acc_sensor_mps2 == pytest.approx((9.80665, 0.0, -9.80665 / 2))
-    assert sample.gyr_sensor_rps[1] == pytest.approx(math.radians(13107 / 131.072))
-    assert sample.gyr_sensor_rps[2] == pytest.approx(math.radians(-1 / 131.072))
+    assert sample.gyr_sensor_rps[1] == pytest.approx(math.radians(819 / 8.192))
+    assert sample.gyr_sensor_rps[2] == pytest.approx(math.radians(-1 / 8.192))
     assert sample.temperature_c == pytest.approx(30.0)
     assert sample.timestamp_ticks == 1234
     assert not sample.acc_over_range and not sample.gyr_over_range
-    saturated = struct.pack("<B3h3hhH3B", 0x78, 32767, 0, 0, 0, 0, 0, 0, 0, 0xF0, 0, 0)
-    assert icm45686.decode_fifo_packet(saturated).acc_over_range  # type: ignore[union-attr]
-    no_gyro = struct.pack("<B3h3hhH3B", 0x78, 0, 0, 1024, -32768, -32768, -32768, 0, 0, 0, 0, 0)
-    assert icm45686.decode_fifo_packet(no_gyro) is None
+    assert icm45686.decode_fifo_packet(packet([32767, 0, 0], [0, 0, 0])).acc_over_range
+    assert icm45686.decode_fifo_packet(packet([0, 0, 0], [0, -32767, 0])).gyr_over_range
+    starting = icm45686.decode_fifo_packet(packet([0, 0, 1024], [-32768] * 3))
+    assert starting.acc_valid and not starting.gyr_valid and not starting.valid
+    assert icm45686.decode_fifo_packet(packet([0, 0, 0], [0, 0, 0], header=0x6B)).valid  # ODR/FSYNC bits
     with pytest.raises(icm45686.FifoFormatError):
-        icm45686.decode_fifo_packet(bytes([0xFF] * 20))  # what an empty FIFO reads as
+        icm45686.decode_fifo_packet(bytes([0x80] * 16))  # what an empty FIFO reads as
 
 
 def test_init_programs_the_chip_and_reads_gravity():
     fake = FakeIcm45686Bus(motion=ConstantRotation(quat0_world_from_sensor=TILTED))
     imu = icm45686.Icm45686(fake, 0x68)
     assert imu.init() == icm45686.WHO_AM_I_ICM45686
-    assert fake.regs[icm45686.REG_PWR_MGMT0] == 0x0F
+    # The firmware driver's choices (pod-core/src/icm45686.rs), register by register.
+    assert fake.regs[icm45686.REG_PWR_MGMT0] == 0x0F  # gyro and accel low-noise
     assert fake.regs[icm45686.REG_ACCEL_CONFIG0] == 0x07  # +-32 g, 400 Hz
     assert fake.regs[icm45686.REG_GYRO_CONFIG0] == 0x07  # +-4000 dps, 400 Hz
-    assert fake.regs[icm45686.REG_FIFO_CONFIG0] == 0x47  # stream mode, 2 KiB
-    assert fake.regs[icm45686.REG_FIFO_CONFIG3] == 0x0F  # hi-res, gyro, accel, FIFO on
+    assert fake.regs[icm45686.REG_FIFO_CONFIG0] == 0x87  # stop-on-full, 2 KiB
+    assert fake.regs[icm45686.REG_FIFO_CONFIG3] == 0x07  # accel, gyro, FIFO on; 16-byte packets
+    assert fake.regs[icm45686.REG_INT1_CONFIG0] == 0x81  # RESET_DONE and FIFO_FULL status
     time.sleep(0.1)
-    samples, count = imu.read_fifo(200)
-    assert count >= 20
-    valid = [s for s in samples if s is not None]
-    assert len(valid) >= 10 and len(valid) < len(samples)  # the gyro start-up packets say "no data"
+    samples = imu.read_fifo(200).samples
+    assert len(samples) >= 20
+    valid = [s for s in samples if s.valid]
+    assert 10 <= len(valid) < len(samples)  # the gyro's start-up packets say "no data"
     acc = np.mean([s.acc_sensor_mps2 for s in valid], axis=0)
-    # Tilted 30 deg about x: gravity in the sensor frame is (0, sin 30, cos 30) g.
-    assert acc == pytest.approx([0.0, 9.80665 * 0.5, 9.80665 * math.cos(math.radians(30))], abs=2e-3)
+    # Tilted 30 deg about x: gravity in the sensor frame is (0, sin 30, cos 30) g, to 16-bit resolution.
+    assert acc == pytest.approx([0.0, 9.80665 * 0.5, 9.80665 * math.cos(math.radians(30))], abs=0.01)
+
+
+def test_fifo_overflow_is_reported_and_flushed():
+    fake = FakeIcm45686Bus()
+    imu = icm45686.Icm45686(fake, 0x68)
+    imu.init()
+    time.sleep(0.45)  # 128 packets fill the 2 KiB FIFO in 320 ms at 400 Hz
+    with pytest.raises(icm45686.FifoOverflow):
+        imu.read_fifo(200)
+    assert fake.lost_samples > 0
+    time.sleep(0.05)
+    assert 5 <= len(imu.read_fifo(200).samples) < 128  # flushed, filling again
 
 
 def test_soft_reset_nacks_for_a_moment():
     fake = FakeIcm45686Bus()
-    fake.write_byte_data(0x68, icm45686.REG_MISC2, icm45686.MISC2_SOFT_RST)
+    fake.write_byte_data(0x68, icm45686.REG_MISC2, icm45686.SOFT_RST)
     with pytest.raises(OSError) as err:
         fake.read_byte_data(0x68, icm45686.REG_WHO_AM_I)
     assert err.value.errno == 121
-    time.sleep(icm45686.SOFT_RESET_WAIT_S)
+    time.sleep(0.002)
+    assert fake.read_byte_data(0x68, icm45686.REG_INT1_STATUS0) & icm45686.INT1_RESET_DONE
+    assert fake.read_byte_data(0x68, icm45686.REG_INT1_STATUS0) == 0  # clear on read
     assert fake.read_byte_data(0x68, icm45686.REG_WHO_AM_I) == 0xE9
     with pytest.raises(ValueError):
         fake.read_i2c_block_data(0x68, icm45686.REG_FIFO_DATA, 33)  # smbus2's own limit
@@ -332,7 +351,8 @@ def test_calibrate_gyro(opened):
     )
     reports = collect(transport, 0.3)
     assert all(r.flags & SampleFlags.GYRO_CALIBRATED for r in reports)
-    assert np.abs(np.mean([r.gyr_sensor_rps for r in reports], axis=0)).max() < 1e-3  # bias removed
+    # Bias removed, to within one LSB at +-4000 dps (0.122 deg/s = 2.1e-3 rad/s).
+    assert np.abs(np.mean([r.gyr_sensor_rps for r in reports], axis=0)).max() < 2.1e-3
     assert info(transport).gyro_bias_rps == pytest.approx(bias_rps, abs=1e-3)
 
     # Turning about a horizontal axis: the gyro is steady, but gravity swings through the sensor frame.
@@ -354,3 +374,17 @@ def test_reports_not_read_are_dropped_and_counted(opened):
     # The seq gap is exactly what dropped_count says the pod dropped (the protocol's rule).
     for prev, cur in zip(reports, reports[1:], strict=False):
         assert cur.seq - prev.seq - 1 == cur.dropped_count - prev.dropped_count
+
+
+def test_stalled_host_overflows_the_fifo_and_recovers(opened):
+    fake = FakeIcm45686Bus(motion=ConstantRotation(quat0_world_from_sensor=TILTED))
+    transport = opened(fake)
+    collect(transport, 0.3)
+    with transport._lock:  # the host stalls (a long GC pause, a busy core): nobody reads the FIFO
+        time.sleep(0.5)
+    after = collect(transport, 0.5)
+    pod_info = info(transport)
+    assert pod_info.fifo_overflow_count >= 1
+    assert pod_info.i2c_error_count == 0 and pod_info.imu_reinit_count == 0
+    assert len(after) > 50
+    assert np.all(np.diff([r.t_pod_us for r in after]) > 0)

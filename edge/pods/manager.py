@@ -40,6 +40,8 @@ SEQ_MODULO = 1 << 32
 DROPPED_COUNT_MODULO = 1 << 16
 # A report arriving up to this many seq behind the newest is late (reordered); further back, the pod rebooted.
 LATE_WINDOW_SAMPLES = 64
+# Pod time after a reboot before its gap is measured with the new clock fit.
+REBOOT_GAP_FIT_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,8 @@ class PodStats:
     reboots: int
     """Times the pod's seq and clock started over (a power cycle or restarted simulator)."""
     reboot_missing_samples_est: int
-    """Samples estimated lost across reboots, from the host-time gap and the report rate."""
+    """Samples estimated lost across reboots, from the host-time gap and the report rate (counted once the
+    rebooted pod's clock fit has REBOOT_GAP_FIT_S of data)."""
     outage_s: float
     """Host time between the last sample before and the first after each interruption, summed."""
     clock_drift_ppm: float
@@ -224,7 +227,9 @@ class _PodState:
         self.last_seq: int | None = None
         self.last_t_pod_us = 0
         self.last_dropped_count = 0
-        self.last_t_receive_s = 0.0
+        self.first_t_receive_s = 0.0
+        # After a reboot, until the new clock fit settles: (last old sample's host time, first new t_pod_us).
+        self.reboot_pending: tuple[float, int] | None = None
         # Seqs received lately, to tell a duplicate from a late report (deque: bounded, oldest out).
         self.recent_seqs: deque[int] = deque(maxlen=LATE_WINDOW_SAMPLES)
         self.interrupted = False  # the link went away since the last sample
@@ -340,6 +345,8 @@ class PodManager:
                 recent = 0
                 if ring.count:
                     recent = int(np.count_nonzero(ring.t_receive_s[: ring.count] >= now_rate_from))
+                # A pod seen for less than the window: count over the time it has been seen.
+                seen_s = min(self.settings.rate_window_s, time.monotonic() - state.first_t_receive_s)
                 result[state.serial] = PodStats(
                     serial=state.serial,
                     url=state.url,
@@ -361,7 +368,7 @@ class PodManager:
                     clock_drift_ppm=state.clock.drift_ppm,
                     clock_resets=state.clock.reset_count,
                     clock_warm=state.clock.is_warm,
-                    rate_hz=recent / self.settings.rate_window_s,
+                    rate_hz=recent / seen_s if recent > 1 and seen_s > 0 else 0.0,
                     last_t_host_s=ring.last_t_host_s(),
                 )
         return {
@@ -500,33 +507,47 @@ class PodManager:
                 state.recent_seqs.append(sample.seq)
                 return
             if went_back or pod_clock_back:
-                self._note_reboot(state, t_receive_s)
+                self._note_reboot(state, sample)
             else:
                 state.missing_samples += delta - 1
                 state.pod_dropped += (sample.dropped_count - state.last_dropped_count) % DROPPED_COUNT_MODULO
                 if state.interrupted:
-                    state.outage_s += max(0.0, t_receive_s - state.last_t_receive_s)
+                    # Same pod clock, same fit: the new sample's host time is good at once.
+                    gap_s = state.clock.host_time_s(sample.t_pod_us) - state.latest_t_host_s
+                    state.outage_s += max(0.0, gap_s)
+        if state.samples == 0:
+            state.first_t_receive_s = t_receive_s
         state.interrupted = False
         state.recent_seqs.append(sample.seq)
         state.last_seq = sample.seq
         state.last_t_pod_us = sample.t_pod_us
         state.last_dropped_count = sample.dropped_count
-        state.last_t_receive_s = t_receive_s
         state.clock.update(sample.t_pod_us, t_receive_s)
         t_host_s = state.clock.host_time_s(sample.t_pod_us)
         state.ring.push(sample, t_host_s, t_receive_s)
         state.latest, state.latest_t_host_s = sample, t_host_s
         state.samples += 1
+        if state.reboot_pending is not None and state.clock.span_s >= REBOOT_GAP_FIT_S:
+            self._settle_reboot_gap(state)
 
-    def _note_reboot(self, state: _PodState, t_receive_s: float) -> None:
-        # seq restarted: the missing count cannot come from seq, so estimate it from the time gap.
+    def _note_reboot(self, state: _PodState, sample: SampleReport) -> None:
+        # seq restarted, so the missing count cannot come from seq: it is estimated from the time gap
+        # once the new clock fit has settled (the first reports after a boot wait behind INFO and are late).
+        if state.reboot_pending is not None:
+            self._settle_reboot_gap(state)
         state.reboots += 1
-        gap_s = max(0.0, t_receive_s - state.last_t_receive_s)
+        state.reboot_pending = (state.latest_t_host_s, sample.t_pod_us)
+        state.clock.reset()
+        state.recent_seqs.clear()
+
+    def _settle_reboot_gap(self, state: _PodState) -> None:
+        assert state.reboot_pending is not None
+        last_old_t_host_s, first_new_t_pod_us = state.reboot_pending
+        state.reboot_pending = None
+        gap_s = max(0.0, state.clock.host_time_s(first_new_t_pod_us) - last_old_t_host_s)
         state.outage_s += gap_s
         rate_hz = state.info.report_rate_hz if state.info is not None else self.settings.max_report_rate_hz
         state.reboot_missing_samples_est += max(0, round(gap_s * rate_hz) - 1)
-        state.clock.reset()
-        state.recent_seqs.clear()
 
 
 def _read_info(client: PodClient, attempts: int = 5) -> InfoReport:

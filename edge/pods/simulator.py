@@ -100,6 +100,7 @@ class SimPod:
         drop_prob: float = 0.0,
         corrupt_prob: float = 0.0,
         delay_prob: float = 0.0,
+        i2c_error_prob: float = 0.0,
         disconnect_after_s: float | None = None,
         truth_log: Path | str | None = None,
         seed: int | None = None,
@@ -124,6 +125,7 @@ class SimPod:
         self._args += ["--drop-prob", repr(_probability("drop_prob", drop_prob))]
         self._args += ["--corrupt-prob", repr(_probability("corrupt_prob", corrupt_prob))]
         self._args += ["--delay-prob", repr(_probability("delay_prob", delay_prob))]
+        self._args += ["--i2c-error-prob", repr(_probability("i2c_error_prob", i2c_error_prob))]
         optional: dict[str, object | None] = {
             "--disconnect-after-s": disconnect_after_s,
             "--truth-log": self.truth_log,
@@ -166,7 +168,9 @@ class SimPod:
         self._stderr = tempfile.TemporaryFile(prefix="pod-sim-", suffix=".log")
         cmd = [str(binary), "--port", str(self.port), *self._args]
         try:
-            self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, stdin=subprocess.DEVNULL)
+            self._proc = subprocess.Popen(
+                cmd, stdout=subprocess.PIPE, stderr=self._stderr, stdin=subprocess.DEVNULL
+            )
         except OSError as exc:
             raise SimulatorError(f"cannot run {binary}: {exc}; {BUILD_HINT}") from exc
         self.port = self._read_listening_port(cmd)
@@ -270,7 +274,8 @@ def start_sim_pods(n: int, truth_log_dir: Path | str | None = None, **options: o
     try:
         for i in range(n):
             per_pod = dict(options)
-            per_pod.setdefault("location", default_location(i))
+            if i < len(DEFAULT_LOCATIONS):
+                per_pod.setdefault("location", default_location(i))
             serial = default_serial(i)
             if truth_log_dir is not None:
                 per_pod["truth_log"] = Path(truth_log_dir) / f"truth-{serial}.csv"

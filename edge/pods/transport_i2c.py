@@ -22,7 +22,6 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,8 +29,8 @@ import numpy as np
 import edge
 from edge.pods.errors import PodDisconnected, PodError, ProtocolError
 from edge.pods.icm45686 import (
-    FIFO_CAPACITY_PACKETS_HIRES,
-    FifoFormatError,
+    FIFO_CAPACITY_PACKETS,
+    FifoOverflow,
     FifoSample,
     Icm45686,
     Icm45686Config,
@@ -78,7 +77,7 @@ class I2cPodSettings:
 
     fusion_rate_hz: int = 400
     report_rate_hz: int = 200
-    poll_interval_s: float = 0.005  # a 2 KiB FIFO holds 104 hi-res packets: 260 ms at 400 Hz
+    poll_interval_s: float = 0.005  # a 2 KiB FIFO holds 128 packets: 320 ms at 400 Hz
     queue_reports: int = 256  # reports waiting for `read_report` before they are dropped (~1.3 s)
     stall_timeout_s: float = 0.1  # no FIFO data this long: check the chip's configuration
     reinit_backoff_s: float = 0.02
@@ -156,7 +155,6 @@ class I2cPod:
         imu: Icm45686,
         serial: str,
         settings: I2cPodSettings | None = None,
-        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         from vqf import VQF
 
@@ -164,8 +162,8 @@ class I2cPod:
         self.imu = imu
         self.serial = serial
         self.settings = settings or I2cPodSettings()
-        self._clock_ns = clock_ns
-        self.boot_ns = clock_ns()
+        self._clock_ns = time.monotonic_ns  # the FIFO batches are stamped on this clock
+        self.boot_ns = self._clock_ns()
         self.report_rate_hz = self.settings.report_rate_hz
         self.body_location = BodyLocation.UNASSIGNED
         self.imu_who_am_i = 0
@@ -224,25 +222,26 @@ class I2cPod:
             if self._needs_init:
                 return []
         try:
-            count = self.imu.fifo_count()
-            count_ns = self._clock_ns()
-            overflowed = count >= FIFO_CAPACITY_PACKETS_HIRES
-            if overflowed:
-                self.fifo_overflow_count += 1
-            packets = [self.imu.read_fifo_packet() for _ in range(count)]
-            if count == 0 and now_ns - self._last_sample_ns > self.settings.stall_timeout_s * 1e9:
+            batch = self.imu.read_fifo(FIFO_CAPACITY_PACKETS)
+            if not batch.samples and now_ns - self._last_sample_ns > self.settings.stall_timeout_s * 1e9:
                 if not self.imu.config_intact():
                     raise ImuError("the IMU stopped producing data and lost its configuration")
                 self._last_sample_ns = now_ns
+        except FifoOverflow:
+            # Samples were lost inside the chip (the reader fell behind): indices no longer map onto
+            # time, so timing starts afresh; the orientation carries on.
+            self.fifo_overflow_count += 1
+            self._reset_timing()
+            return []
         except ImuBusError:
             self.i2c_error_count += 1
             self._imu_failed()
             return []
-        except (FifoFormatError, ImuError):
+        except ImuError:
             self._imu_failed()
             return []
         self.last_ok_ns = self._clock_ns()
-        return self._process(packets, count_ns, overflowed)
+        return self._process(batch.samples, batch.count_ns)
 
     def _try_init(self) -> None:
         try:
@@ -272,13 +271,10 @@ class I2cPod:
         self._needs_init = True
         self._next_init_ns = self._clock_ns() + int(self.settings.reinit_backoff_s * 1e9)
 
-    def _process(self, packets: list[FifoSample | None], count_ns: int, overflowed: bool) -> list[bytes]:
+    def _process(self, packets: list[FifoSample], count_ns: int) -> list[bytes]:
         if not packets:
             return []
         self._last_sample_ns = count_ns
-        if overflowed:
-            # Packets were lost inside the chip: sample indices no longer map onto time. Start afresh.
-            self._reset_timing()
         if self._rate_t0_ns is None:
             # The first batch only anchors the rate window: its packets piled up before count_ns.
             self._rate_t0_ns = count_ns
@@ -303,8 +299,8 @@ class I2cPod:
             if self._last_t_sample_ns is not None:
                 t_ns = max(t_ns, self._last_t_sample_ns + 1000)  # strictly increasing, by >= 1 us
             self._last_t_sample_ns = t_ns
-            if sample is None:
-                continue
+            if not sample.valid:
+                continue  # a sensor still starting: its slot passes, nothing to fuse
             report = self._fuse(sample, t_ns)
             if report is not None:
                 reports.append(report)
@@ -567,7 +563,6 @@ def open_i2c_pod(
     url: str,
     bus: SMBusLike | None = None,
     settings: I2cPodSettings | None = None,
-    clock_ns: Callable[[], int] = time.monotonic_ns,
 ) -> I2cPodTransport:
     """Open `i2c://BUS/ADDR`. `bus` replaces `smbus2.SMBus(BUS)` (tests inject a fake chip's bus).
 
@@ -583,7 +578,7 @@ def open_i2c_pod(
             raise PodDisconnected(f"{url}: cannot open /dev/i2c-{bus_number}: {err}") from err
     settings = settings or I2cPodSettings()
     imu = Icm45686(bus, address, Icm45686Config(odr_hz=settings.fusion_rate_hz))
-    pod = I2cPod(imu, serial_for(bus_number, address), settings, clock_ns)
+    pod = I2cPod(imu, serial_for(bus_number, address), settings)
     try:
         pod.imu_who_am_i = imu.init()
     except ImuBusError as err:

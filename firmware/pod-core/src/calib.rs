@@ -208,7 +208,10 @@ mod tests {
 
     #[test]
     fn blank_wrong_and_torn_are_rejected() {
-        assert_eq!(CalibRecord::from_bytes(&[0xFF; 4096]), Err(CalibError::Blank));
+        assert_eq!(
+            CalibRecord::from_bytes(&[0xFF; 4096]),
+            Err(CalibError::Blank)
+        );
         assert_eq!(
             CalibRecord::from_bytes(&[0u8; 10]),
             Err(CalibError::TooShort { len: 10 })
@@ -229,7 +232,10 @@ mod tests {
             let mut torn = good;
             torn[cut..].fill(0xFF);
             assert!(
-                matches!(CalibRecord::from_bytes(&torn), Err(CalibError::BadCrc { .. })),
+                matches!(
+                    CalibRecord::from_bytes(&torn),
+                    Err(CalibError::BadCrc { .. })
+                ),
                 "cut at {cut} accepted"
             );
         }

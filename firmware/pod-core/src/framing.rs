@@ -277,7 +277,10 @@ mod tests {
         let mut out = [0u8; MAX_FRAME_LEN];
         assert_eq!(
             encode_frame(Channel::Input, &[1, 2], &mut out),
-            Err(EncodeError::WrongBodyLength { len: 2, expected: 64 })
+            Err(EncodeError::WrongBodyLength {
+                len: 2,
+                expected: 64
+            })
         );
         let mut small = [0u8; 10];
         assert!(matches!(
@@ -316,7 +319,10 @@ mod tests {
 
     #[test]
     fn byte_at_a_time_equals_bulk() {
-        let enc = encode(Channel::Feature, &core::array::from_fn::<u8, 64, _>(|i| (i * 37) as u8));
+        let enc = encode(
+            Channel::Feature,
+            &core::array::from_fn::<u8, 64, _>(|i| (i * 37) as u8),
+        );
         let mut dec = FrameDecoder::new();
         let mut got = None;
         for &b in &enc {

@@ -62,7 +62,7 @@ impl Fusion {
 
     /// Rebuilds the coefficients for a measured rate if it differs enough from the current tuning.
     pub fn set_measured_rate_hz(&mut self, rate_hz: f32) {
-        if !(rate_hz > 1.0) {
+        if rate_hz.is_nan() || rate_hz <= 1.0 {
             return;
         }
         let rel = (rate_hz - self.tuned_rate_hz).abs() / self.tuned_rate_hz;

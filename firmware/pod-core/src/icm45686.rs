@@ -198,7 +198,7 @@ pub fn parse_packet(p: &[u8; FIFO_PACKET_LEN]) -> Result<ImuSample, u8> {
     let gyr_raw = [axis(7), axis(9), axis(11)];
     let valid = |r: &[i16; 3]| !r.iter().all(|&v| v == INVALID_SAMPLE);
     // Full scale shows as +32767 or -32767/-32768 on an axis (all three at -32768 is "no data").
-    let saturated = |r: &[i16; 3]| r.iter().any(|&v| v >= i16::MAX || v <= -i16::MAX);
+    let saturated = |r: &[i16; 3]| r.iter().any(|&v| v == i16::MAX || v <= -i16::MAX);
     let mut s = ImuSample {
         temperature_c: f32::from(p[13] as i8) / 2.0 + 25.0,
         timestamp_ticks: u16::from_le_bytes([p[14], p[15]]),
@@ -245,11 +245,17 @@ impl<I2C: I2c> Icm45686<I2C> {
     }
 
     async fn write_reg(&mut self, reg: u8, value: u8) -> Result<(), Error<I2C::Error>> {
-        self.i2c.write(self.address, &[reg, value]).await.map_err(Error::Bus)
+        self.i2c
+            .write(self.address, &[reg, value])
+            .await
+            .map_err(Error::Bus)
     }
 
     async fn read_regs(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), Error<I2C::Error>> {
-        self.i2c.write_read(self.address, &[reg], buf).await.map_err(Error::Bus)
+        self.i2c
+            .write_read(self.address, &[reg], buf)
+            .await
+            .map_err(Error::Bus)
     }
 
     /// Reads WHO_AM_I.
@@ -261,7 +267,11 @@ impl<I2C: I2c> Icm45686<I2C> {
 
     /// Checks the chip, soft-resets it and configures ranges, ODR and FIFO. Safe to call again at any
     /// time to recover from errors: the reset puts the chip in a known state.
-    pub async fn init(&mut self, delay: &mut impl DelayNs, odr_wanted_hz: f32) -> Result<ImuConfig, Error<I2C::Error>> {
+    pub async fn init(
+        &mut self,
+        delay: &mut impl DelayNs,
+        odr_wanted_hz: f32,
+    ) -> Result<ImuConfig, Error<I2C::Error>> {
         let found = self.who_am_i().await?;
         if found != WHO_AM_I_VALUE {
             return Err(Error::BadWhoAmI { found });
@@ -283,12 +293,24 @@ impl<I2C: I2c> Icm45686<I2C> {
             return Err(Error::ResetTimeout);
         }
         let (odr_code, odr_hz) = closest_odr(odr_wanted_hz);
-        self.write_reg(reg::INT1_CONFIG0, reg::INT1_RESET_DONE | reg::INT1_FIFO_FULL).await?;
-        self.write_reg(reg::ACCEL_CONFIG0, reg::ACCEL_FS_32G << 4 | odr_code).await?;
-        self.write_reg(reg::GYRO_CONFIG0, reg::GYRO_FS_4000DPS << 4 | odr_code).await?;
-        self.write_reg(reg::FIFO_CONFIG0, reg::FIFO_MODE_STOP_ON_FULL | reg::FIFO_DEPTH_2K).await?;
-        self.write_reg(reg::FIFO_CONFIG3, reg::FIFO_CONFIG3_ACCEL_GYRO).await?;
-        self.write_reg(reg::PWR_MGMT0, reg::PWR_MGMT0_GYRO_ACCEL_LN).await?;
+        self.write_reg(
+            reg::INT1_CONFIG0,
+            reg::INT1_RESET_DONE | reg::INT1_FIFO_FULL,
+        )
+        .await?;
+        self.write_reg(reg::ACCEL_CONFIG0, reg::ACCEL_FS_32G << 4 | odr_code)
+            .await?;
+        self.write_reg(reg::GYRO_CONFIG0, reg::GYRO_FS_4000DPS << 4 | odr_code)
+            .await?;
+        self.write_reg(
+            reg::FIFO_CONFIG0,
+            reg::FIFO_MODE_STOP_ON_FULL | reg::FIFO_DEPTH_2K,
+        )
+        .await?;
+        self.write_reg(reg::FIFO_CONFIG3, reg::FIFO_CONFIG3_ACCEL_GYRO)
+            .await?;
+        self.write_reg(reg::PWR_MGMT0, reg::PWR_MGMT0_GYRO_ACCEL_LN)
+            .await?;
         // Read back one register to catch a chip that acks but does not take writes.
         let mut check = [0u8];
         self.read_regs(reg::GYRO_CONFIG0, &mut check).await?;

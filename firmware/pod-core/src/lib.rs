@@ -19,9 +19,9 @@ pub mod calib;
 pub mod framing;
 pub mod fusion;
 pub mod icm45686;
+pub mod pod;
+pub mod protocol;
 pub mod rate;
 pub mod rest;
 #[cfg(any(test, feature = "sim"))]
 pub mod sim_bus;
-pub mod protocol;
-pub mod pod;

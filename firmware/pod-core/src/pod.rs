@@ -5,11 +5,11 @@
 
 use crate::calib::{self, CalibRecord, FLAG_ACCEL_VALID, FLAG_GYRO_BIAS_VALID};
 use crate::fusion::{Fusion, FusionSettings};
+pub use crate::protocol::Hardware;
 use crate::protocol::{
     self, calib_flags, BodyLocation, Command, CommandReport, CommandResultReport, CommandStatus,
     DecodeError, InfoReport, LedCode, ReportId, SampleFlags, SampleReport, REBOOT_MAGIC,
 };
-pub use crate::protocol::Hardware;
 use crate::rate::{RateEstimator, RateSettings};
 use crate::rest::{self, CalibAverager, CalibKind, CalibProgress, RestDetector, RestSettings};
 
@@ -211,7 +211,8 @@ impl Pod {
             self.fusion.set_measured_rate_hz(mhz as f32 / 1000.0);
         }
         self.fusion.update(gyr_rps, acc_mps2, dt_s);
-        self.rest.update(sample.gyr_sensor_rps, sample.acc_sensor_mps2, dt_s);
+        self.rest
+            .update(sample.gyr_sensor_rps, sample.acc_sensor_mps2, dt_s);
         self.step_calibration(sample);
 
         if sample.acc_over_range {
@@ -302,7 +303,9 @@ impl Pod {
         let progress = averager.update(sample.t_us, value, self.rest.is_still());
         let result = match progress {
             CalibProgress::Running => return,
-            CalibProgress::Moved => self.result(command as u8, token, CommandStatus::NotAtRest, sample.t_us),
+            CalibProgress::Moved => {
+                self.result(command as u8, token, CommandStatus::NotAtRest, sample.t_us)
+            }
             CalibProgress::Done(mean) => match kind {
                 CalibKind::Gyro => {
                     self.record.gyro_bias_rps = mean;
@@ -323,7 +326,12 @@ impl Pod {
                         self.result(command as u8, token, CommandStatus::Ok, sample.t_us)
                             .with_f32x3(scale)
                     }
-                    None => self.result(command as u8, token, CommandStatus::BadArgument, sample.t_us),
+                    None => self.result(
+                        command as u8,
+                        token,
+                        CommandStatus::BadArgument,
+                        sample.t_us,
+                    ),
                 },
             },
         };
@@ -331,7 +339,13 @@ impl Pod {
         self.last_result = Some(result);
     }
 
-    fn result(&self, command: u8, token: u8, status: CommandStatus, now_us: u64) -> CommandResultReport {
+    fn result(
+        &self,
+        command: u8,
+        token: u8,
+        status: CommandStatus,
+        now_us: u64,
+    ) -> CommandResultReport {
         CommandResultReport::new(command, token, status, now_us)
     }
 
@@ -381,8 +395,12 @@ impl Pod {
         let cmd = match CommandReport::decode(report) {
             Ok(c) => c,
             Err(DecodeError::BadValue { offset: 1, .. }) => {
-                self.last_result =
-                    Some(self.result(raw_command, raw_token, CommandStatus::UnknownCommand, now_us));
+                self.last_result = Some(self.result(
+                    raw_command,
+                    raw_token,
+                    CommandStatus::UnknownCommand,
+                    now_us,
+                ));
                 return Action::None;
             }
             Err(_) => {
@@ -400,7 +418,11 @@ impl Pod {
         action
     }
 
-    fn execute(&mut self, cmd: &CommandReport, now_us: u64) -> (CommandStatus, Action, CommandOutput) {
+    fn execute(
+        &mut self,
+        cmd: &CommandReport,
+        now_us: u64,
+    ) -> (CommandStatus, Action, CommandOutput) {
         use CommandStatus as S;
         let none = CommandOutput::None;
         if self.calibration.is_some() {
@@ -443,7 +465,8 @@ impl Pod {
                     CalibKind::Accel
                 };
                 let start_us = self.last_t_us.unwrap_or(now_us);
-                self.calibration = Some((CalibAverager::start(kind, start_us, duration_ms), cmd.token));
+                self.calibration =
+                    Some((CalibAverager::start(kind, start_us, duration_ms), cmd.token));
                 (S::Pending, Action::None, none)
             }
             Command::SaveCalibration => (
@@ -477,7 +500,12 @@ impl Pod {
             ReportId::Info => Some(self.info(now_us).encode()),
             ReportId::CommandResult => Some(
                 self.last_result
-                    .unwrap_or(CommandResultReport::new(0, 0, CommandStatus::NoCommand, now_us))
+                    .unwrap_or(CommandResultReport::new(
+                        0,
+                        0,
+                        CommandStatus::NoCommand,
+                        now_us,
+                    ))
                     .encode(),
             ),
             _ => None,

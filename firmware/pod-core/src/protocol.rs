@@ -97,7 +97,11 @@ fn get_f32(buf: &[u8], off: usize) -> f32 {
     f32::from_le_bytes([buf[off], buf[off + 1], buf[off + 2], buf[off + 3]])
 }
 fn get_f32x3(buf: &[u8], off: usize) -> [f32; 3] {
-    [get_f32(buf, off), get_f32(buf, off + 4), get_f32(buf, off + 8)]
+    [
+        get_f32(buf, off),
+        get_f32(buf, off + 4),
+        get_f32(buf, off + 8),
+    ]
 }
 
 /// Writes the CRC-16 of bytes 0..62 into bytes 62..64.
@@ -590,7 +594,11 @@ impl CommandReport {
     }
     /// REBOOT_BOOTLOADER with the guard magic.
     pub fn reboot_bootloader(token: u8) -> Self {
-        Self::with_args(Command::RebootBootloader, token, &REBOOT_MAGIC.to_le_bytes())
+        Self::with_args(
+            Command::RebootBootloader,
+            token,
+            &REBOOT_MAGIC.to_le_bytes(),
+        )
     }
 
     /// Argument byte 0 (offset 3).
@@ -828,7 +836,10 @@ mod tests {
         );
         let mut u = [0u8; 64];
         u[0] = 9;
-        assert_eq!(decode_report(&u), Err(DecodeError::WrongReportId { found: 9 }));
+        assert_eq!(
+            decode_report(&u),
+            Err(DecodeError::WrongReportId { found: 9 })
+        );
     }
 
     #[test]

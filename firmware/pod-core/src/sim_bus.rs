@@ -242,7 +242,8 @@ impl<M: SimMotion> SimBus<M> {
             reg::FIFO_COUNT_0 => (self.fifo_len as u16).to_le_bytes()[0],
             a if a == reg::FIFO_COUNT_0 + 1 => (self.fifo_len as u16).to_le_bytes()[1],
             reg::INT1_STATUS0 => {
-                let v = self.status_pending & (self.regs[reg::INT1_CONFIG0 as usize] | reg::INT1_RESET_DONE);
+                let v = self.status_pending
+                    & (self.regs[reg::INT1_CONFIG0 as usize] | reg::INT1_RESET_DONE);
                 self.status_pending = 0;
                 v
             }

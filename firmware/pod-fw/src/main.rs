@@ -44,6 +44,7 @@ mod calib_store;
 mod chip;
 mod imu_task;
 mod led_task;
+mod sample_clock;
 mod shared;
 mod usb_task;
 mod version;
@@ -95,6 +96,7 @@ async fn main(spawner: Spawner) {
         serial: unique_id,
         ..PodSettings::default()
     };
+    let fusion_rate_hz = settings.fusion_rate_hz;
     let mut pod = Pod::new(settings, stored);
     if stored.is_none() {
         pod.note_stored_record_invalid();
@@ -115,7 +117,7 @@ async fn main(spawner: Spawner) {
     spawner.spawn(calib_store::flash_task(flash).expect("spawned once"));
     spawner.spawn(led_task::led_task(led).expect("spawned once"));
     spawner.spawn(reboot_task().expect("spawned once"));
-    spawner.spawn(imu_task::imu_task(bus).expect("spawned once"));
+    spawner.spawn(imu_task::imu_task(bus, fusion_rate_hz).expect("spawned once"));
 }
 
 /// A pod in the field should come back rather than hang: reset (the host sees it re-enumerate and

@@ -16,6 +16,7 @@ real-time options:
   --drop-prob P             probability a report is lost on the link (default 0)
   --corrupt-prob P          probability a report has bytes flipped after its CRC (default 0)
   --delay-prob P            probability of a ~20 ms burst delay before a report (default 0)
+  --i2c-error-prob P        probability an IMU FIFO read is not acknowledged on I2C (default 0)
   --disconnect-after-s S    drop the host connection once, S s after it connected
   --truth-log FILE          append seq,t_pod_us,t_host_ns for every generated sample report
   --seed N                  seed of noise, bias and faults (default: from the serial)
@@ -60,6 +61,8 @@ pub struct Options {
     pub corrupt_prob: f64,
     /// Burst delay probability per report.
     pub delay_prob: f64,
+    /// Probability an IMU poll hits an I2C NACK.
+    pub i2c_error_prob: f64,
     /// Seconds after connecting to drop the connection once.
     pub disconnect_after_s: Option<f64>,
     /// Truth log path.
@@ -110,7 +113,11 @@ impl std::fmt::Display for ArgError {
             ArgError::HelpRequested => write!(f, "help requested"),
             ArgError::UnknownFlag(flag) => write!(f, "unknown flag {flag:?}"),
             ArgError::MissingValue(flag) => write!(f, "{flag} needs a value"),
-            ArgError::BadValue { flag, value, expected } => {
+            ArgError::BadValue {
+                flag,
+                value,
+                expected,
+            } => {
                 write!(f, "{flag} {value:?}: expected {expected}")
             }
             ArgError::Usage(why) => write!(f, "{why}"),
@@ -119,8 +126,15 @@ impl std::fmt::Display for ArgError {
 }
 
 /// Body location names on the command line, in PROTOCOL.md value order.
-pub const LOCATION_NAMES: [&str; 7] =
-    ["unassigned", "pelvis", "head", "left_forearm", "right_forearm", "left_lower_leg", "right_lower_leg"];
+pub const LOCATION_NAMES: [&str; 7] = [
+    "unassigned",
+    "pelvis",
+    "head",
+    "left_forearm",
+    "right_forearm",
+    "left_lower_leg",
+    "right_lower_leg",
+];
 
 /// The default serial: a fixed, recognisable simulator id.
 pub const DEFAULT_SERIAL: [u8; 8] = [0x53, 0x50, 0, 0, 0, 0, 0, 1];
@@ -135,19 +149,35 @@ pub fn parse_serial(text: &str) -> Option<[u8; 8]> {
 
 fn parse_version(text: &str) -> Option<[u8; 3]> {
     let mut parts = text.split('.').map(|p| p.parse::<u8>());
-    let v = [parts.next()?.ok()?, parts.next()?.ok()?, parts.next()?.ok()?];
+    let v = [
+        parts.next()?.ok()?,
+        parts.next()?.ok()?,
+        parts.next()?.ok()?,
+    ];
     parts.next().is_none().then_some(v)
 }
 
 fn parse_prob(flag: &'static str, value: &str) -> Result<f64, ArgError> {
     match value.parse::<f64>() {
         Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
-        _ => Err(ArgError::BadValue { flag, value: value.into(), expected: "a probability in [0, 1]" }),
+        _ => Err(ArgError::BadValue {
+            flag,
+            value: value.into(),
+            expected: "a probability in [0, 1]",
+        }),
     }
 }
 
-fn parse_num<T: std::str::FromStr>(flag: &'static str, value: &str, expected: &'static str) -> Result<T, ArgError> {
-    value.parse().map_err(|_| ArgError::BadValue { flag, value: value.into(), expected })
+fn parse_num<T: std::str::FromStr>(
+    flag: &'static str,
+    value: &str,
+    expected: &'static str,
+) -> Result<T, ArgError> {
+    value.parse().map_err(|_| ArgError::BadValue {
+        flag,
+        value: value.into(),
+        expected,
+    })
 }
 
 fn crate_version() -> [u8; 3] {
@@ -166,6 +196,7 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
         drop_prob: 0.0,
         corrupt_prob: 0.0,
         delay_prob: 0.0,
+        i2c_error_prob: 0.0,
         disconnect_after_s: None,
         truth_log: None,
         seed: 0,
@@ -197,6 +228,7 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
             "--drop-prob" => "--drop-prob",
             "--corrupt-prob" => "--corrupt-prob",
             "--delay-prob" => "--delay-prob",
+            "--i2c-error-prob" => "--i2c-error-prob",
             "--disconnect-after-s" => "--disconnect-after-s",
             "--truth-log" => "--truth-log",
             "--seed" => "--seed",
@@ -221,11 +253,13 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
             }
             "--location" => {
                 let normalised = v.to_ascii_lowercase().replace('-', "_");
-                let index = LOCATION_NAMES.iter().position(|n| *n == normalised).ok_or(ArgError::BadValue {
-                    flag: name,
-                    value: v.into(),
-                    expected: "a body location name",
-                })?;
+                let index = LOCATION_NAMES.iter().position(|n| *n == normalised).ok_or(
+                    ArgError::BadValue {
+                        flag: name,
+                        value: v.into(),
+                        expected: "a body location name",
+                    },
+                )?;
                 o.location = Some(index as u8);
             }
             "--motion" => {
@@ -238,17 +272,26 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
             "--clock-ppm" => o.clock_ppm = parse_num(name, v, "ppm as a number")?,
             "--jitter-us" => {
                 o.jitter_us = parse_num(name, v, "microseconds >= 0")?;
-                if !(o.jitter_us >= 0.0 && o.jitter_us < 1e6) {
-                    return Err(ArgError::BadValue { flag: name, value: v.into(), expected: "0 <= us < 1e6" });
+                if !(0.0..1e6).contains(&o.jitter_us) {
+                    return Err(ArgError::BadValue {
+                        flag: name,
+                        value: v.into(),
+                        expected: "0 <= us < 1e6",
+                    });
                 }
             }
             "--drop-prob" => o.drop_prob = parse_prob(name, v)?,
             "--corrupt-prob" => o.corrupt_prob = parse_prob(name, v)?,
             "--delay-prob" => o.delay_prob = parse_prob(name, v)?,
+            "--i2c-error-prob" => o.i2c_error_prob = parse_prob(name, v)?,
             "--disconnect-after-s" => {
                 let s: f64 = parse_num(name, v, "seconds >= 0")?;
-                if !(s >= 0.0) {
-                    return Err(ArgError::BadValue { flag: name, value: v.into(), expected: "seconds >= 0" });
+                if s.is_nan() || s < 0.0 {
+                    return Err(ArgError::BadValue {
+                        flag: name,
+                        value: v.into(),
+                        expected: "seconds >= 0",
+                    });
                 }
                 o.disconnect_after_s = Some(s);
             }
@@ -268,7 +311,11 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
             "--report-rate-hz" => {
                 o.report_rate_hz = parse_num(name, v, "a rate in Hz, 1..=1000")?;
                 if !(1..=1000).contains(&o.report_rate_hz) {
-                    return Err(ArgError::BadValue { flag: name, value: v.into(), expected: "1..=1000 Hz" });
+                    return Err(ArgError::BadValue {
+                        flag: name,
+                        value: v.into(),
+                        expected: "1..=1000 Hz",
+                    });
                 }
             }
             _ => unreachable!("every flag name above is handled"),
@@ -278,12 +325,18 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
     o.seed = seed.unwrap_or_else(|| u64::from_be_bytes(o.serial));
     if o.offline {
         if o.raw.is_none() || o.out.is_none() {
-            return Err(ArgError::Usage("--offline needs --raw IN.csv and --out OUT.bin"));
+            return Err(ArgError::Usage(
+                "--offline needs --raw IN.csv and --out OUT.bin",
+            ));
         }
     } else if o.port.is_none() {
-        return Err(ArgError::Usage("give --port PORT (real time) or --raw/--offline/--out"));
+        return Err(ArgError::Usage(
+            "give --port PORT (real time) or --raw/--offline/--out",
+        ));
     } else if o.raw.is_some() || o.out.is_some() {
-        return Err(ArgError::Usage("--raw and --out are for --offline; use --motion FILE in real time"));
+        return Err(ArgError::Usage(
+            "--raw and --out are for --offline; use --motion FILE in real time",
+        ));
     }
     Ok(o)
 }
@@ -309,22 +362,43 @@ mod tests {
         assert_eq!(o.location, Some(3));
         assert_eq!(o.motion, MotionChoice::Still);
         assert_eq!((o.clock_ppm, o.jitter_us), (100.0, 500.0));
-        assert_eq!((o.drop_prob, o.corrupt_prob, o.delay_prob), (0.01, 0.02, 0.03));
+        assert_eq!(
+            (o.drop_prob, o.corrupt_prob, o.delay_prob),
+            (0.01, 0.02, 0.03)
+        );
         assert_eq!(o.disconnect_after_s, Some(2.5));
         assert_eq!(o.seed, 9);
         assert_eq!(o.fw_version, [1, 2, 3]);
-        let off = parse(&args("--raw a.csv --offline --out b.bin --report-rate-hz 100")).unwrap();
+        let off = parse(&args(
+            "--raw a.csv --offline --out b.bin --report-rate-hz 100",
+        ))
+        .unwrap();
         assert!(off.offline);
         assert_eq!(off.report_rate_hz, 100);
     }
 
     #[test]
     fn rejects_bad_lines() {
-        assert!(matches!(parse(&args("--port 0 --drop-prob 2")), Err(ArgError::BadValue { .. })));
-        assert!(matches!(parse(&args("--port 0 --serial 12")), Err(ArgError::BadValue { .. })));
-        assert!(matches!(parse(&args("--port 0 --bogus 1")), Err(ArgError::UnknownFlag(_))));
-        assert!(matches!(parse(&args("--port")), Err(ArgError::MissingValue("--port"))));
-        assert!(matches!(parse(&args("--offline --raw a.csv")), Err(ArgError::Usage(_))));
+        assert!(matches!(
+            parse(&args("--port 0 --drop-prob 2")),
+            Err(ArgError::BadValue { .. })
+        ));
+        assert!(matches!(
+            parse(&args("--port 0 --serial 12")),
+            Err(ArgError::BadValue { .. })
+        ));
+        assert!(matches!(
+            parse(&args("--port 0 --bogus 1")),
+            Err(ArgError::UnknownFlag(_))
+        ));
+        assert!(matches!(
+            parse(&args("--port")),
+            Err(ArgError::MissingValue("--port"))
+        ));
+        assert!(matches!(
+            parse(&args("--offline --raw a.csv")),
+            Err(ArgError::Usage(_))
+        ));
         assert!(matches!(parse(&args("")), Err(ArgError::Usage(_))));
         assert_eq!(parse(&args("--help")), Err(ArgError::HelpRequested));
     }

@@ -95,17 +95,32 @@ pub fn parse_uf2(bytes: &[u8]) -> Result<Uf2Image, Uf2Error> {
     let mut blocks = Vec::new();
     let mut seen: Vec<bool> = Vec::new();
     for (index, b) in bytes.chunks_exact(UF2_BLOCK_LEN).enumerate() {
-        if u32_at(b, 0) != UF2_MAGIC_START0 || u32_at(b, 4) != UF2_MAGIC_START1 || u32_at(b, 508) != UF2_MAGIC_END
+        if u32_at(b, 0) != UF2_MAGIC_START0
+            || u32_at(b, 4) != UF2_MAGIC_START1
+            || u32_at(b, 508) != UF2_MAGIC_END
         {
             return Err(Uf2Error::BadMagic { block: index });
         }
         let flags = u32_at(b, 8);
-        let (addr, size, block_no, num_blocks, family_id) =
-            (u32_at(b, 12), u32_at(b, 16), u32_at(b, 20) as usize, u32_at(b, 24) as usize, u32_at(b, 28));
-        let family_id = if flags & UF2_FLAG_FAMILY_ID != 0 { family_id } else { 0 };
-        if (family_id != FAMILY_RP2040 && family_id != FAMILY_RP2350_ARM_S) || family.is_some_and(|f| f != family_id)
+        let (addr, size, block_no, num_blocks, family_id) = (
+            u32_at(b, 12),
+            u32_at(b, 16),
+            u32_at(b, 20) as usize,
+            u32_at(b, 24) as usize,
+            u32_at(b, 28),
+        );
+        let family_id = if flags & UF2_FLAG_FAMILY_ID != 0 {
+            family_id
+        } else {
+            0
+        };
+        if (family_id != FAMILY_RP2040 && family_id != FAMILY_RP2350_ARM_S)
+            || family.is_some_and(|f| f != family_id)
         {
-            return Err(Uf2Error::WrongFamily { block: index, family_id });
+            return Err(Uf2Error::WrongFamily {
+                block: index,
+                family_id,
+            });
         }
         family = Some(family_id);
         if size > 476 || size % 4 != 0 {
@@ -115,7 +130,10 @@ pub fn parse_uf2(bytes: &[u8]) -> Result<Uf2Image, Uf2Error> {
             seen = vec![false; num_blocks];
         }
         if num_blocks != seen.len() || block_no >= num_blocks {
-            return Err(Uf2Error::IncompleteImage { have: index, want: seen.len() });
+            return Err(Uf2Error::IncompleteImage {
+                have: index,
+                want: seen.len(),
+            });
         }
         seen[block_no] = true;
         if flags & UF2_FLAG_NOT_MAIN_FLASH == 0 {
@@ -124,20 +142,32 @@ pub fn parse_uf2(bytes: &[u8]) -> Result<Uf2Image, Uf2Error> {
     }
     let have = seen.iter().filter(|s| **s).count();
     if have != seen.len() {
-        return Err(Uf2Error::IncompleteImage { have, want: seen.len() });
+        return Err(Uf2Error::IncompleteImage {
+            have,
+            want: seen.len(),
+        });
     }
     blocks.sort_by_key(|(addr, _)| *addr);
-    Ok(Uf2Image { family_id: family.unwrap_or(0), blocks })
+    Ok(Uf2Image {
+        family_id: family.unwrap_or(0),
+        blocks,
+    })
 }
 
 /// The version in a `SIPOSE_FW:MAJOR.MINOR.PATCH\0` marker anywhere in `payload`.
 pub fn find_version_marker(payload: &[u8]) -> Option<[u8; 3]> {
     let mut from = 0;
-    while let Some(pos) = payload[from..].windows(VERSION_MARKER.len()).position(|w| w == VERSION_MARKER) {
+    while let Some(pos) = payload[from..]
+        .windows(VERSION_MARKER.len())
+        .position(|w| w == VERSION_MARKER)
+    {
         let start = from + pos + VERSION_MARKER.len();
         let rest = &payload[start..payload.len().min(start + 12)];
         if let Some(nul) = rest.iter().position(|b| *b == 0) {
-            if let Some(v) = std::str::from_utf8(&rest[..nul]).ok().and_then(parse_version) {
+            if let Some(v) = std::str::from_utf8(&rest[..nul])
+                .ok()
+                .and_then(parse_version)
+            {
                 return Some(v);
             }
         }
@@ -156,7 +186,11 @@ impl Uf2Image {
     /// The firmware version in the image's marker (payloads joined in address order, so a marker split
     /// across two blocks is still found).
     pub fn firmware_version(&self) -> Option<[u8; 3]> {
-        let joined: Vec<u8> = self.blocks.iter().flat_map(|(_, p)| p.iter().copied()).collect();
+        let joined: Vec<u8> = self
+            .blocks
+            .iter()
+            .flat_map(|(_, p)| p.iter().copied())
+            .collect();
         find_version_marker(&joined)
     }
 }
@@ -178,11 +212,15 @@ impl BootloaderDrive {
         std::fs::write(dir.join("INDEX.HTM"), INDEX_HTM)?;
         // INFO_UF2.TXT last: a host waiting for the drive sees it complete.
         std::fs::write(dir.join("INFO_UF2.TXT"), INFO_UF2_TXT)?;
-        Ok(BootloaderDrive { dir: dir.to_path_buf() })
+        Ok(BootloaderDrive {
+            dir: dir.to_path_buf(),
+        })
     }
 
     fn uf2_files(&self) -> Vec<PathBuf> {
-        let Ok(entries) = std::fs::read_dir(&self.dir) else { return Vec::new() };
+        let Ok(entries) = std::fs::read_dir(&self.dir) else {
+            return Vec::new();
+        };
         let mut files: Vec<PathBuf> = entries
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("uf2")))
@@ -202,15 +240,23 @@ impl BootloaderDrive {
                 watching = None;
                 continue;
             };
-            let Ok(bytes) = std::fs::read(&path) else { continue };
-            let verdict = parse_uf2(&bytes).and_then(|img| img.firmware_version().ok_or(Uf2Error::NoVersionMarker));
+            let Ok(bytes) = std::fs::read(&path) else {
+                continue;
+            };
+            let verdict = parse_uf2(&bytes)
+                .and_then(|img| img.firmware_version().ok_or(Uf2Error::NoVersionMarker));
             match verdict {
                 Ok(version) => return version,
                 Err(why) => {
-                    let same = watching.as_ref().is_some_and(|(p, len, _)| *p == path && *len == bytes.len());
+                    let same = watching
+                        .as_ref()
+                        .is_some_and(|(p, len, _)| *p == path && *len == bytes.len());
                     if !same {
                         watching = Some((path, bytes.len(), std::time::Instant::now()));
-                    } else if watching.as_ref().is_some_and(|(_, _, since)| since.elapsed() >= SETTLE) {
+                    } else if watching
+                        .as_ref()
+                        .is_some_and(|(_, _, since)| since.elapsed() >= SETTLE)
+                    {
                         eprintln!("pod-sim bootloader: rejected {}: {why:?}", path.display());
                         let _ = std::fs::remove_file(&path);
                         watching = None;
@@ -280,16 +326,28 @@ mod tests {
         let payload = image_with_marker_at(0, b"SIPOSE_FW:1.0.0\0");
         let good = build_uf2(&payload, 0x1000_0000, FAMILY_RP2040);
         assert!(parse_uf2(&good).is_ok());
-        assert_eq!(parse_uf2(&good[..700]), Err(Uf2Error::BadLength { len: 700 }));
+        assert_eq!(
+            parse_uf2(&good[..700]),
+            Err(Uf2Error::BadLength { len: 700 })
+        );
         let mut bad_magic = good.clone();
         bad_magic[512 + 508] ^= 1;
         assert_eq!(parse_uf2(&bad_magic), Err(Uf2Error::BadMagic { block: 1 }));
         let other_family = build_uf2(&payload, 0x1000_0000, 0x68ED_2B88); // SAMD21
-        assert!(matches!(parse_uf2(&other_family), Err(Uf2Error::WrongFamily { block: 0, .. })));
-        assert!(matches!(parse_uf2(&good[..1024]), Err(Uf2Error::IncompleteImage { have: 2, want: 4 })));
+        assert!(matches!(
+            parse_uf2(&other_family),
+            Err(Uf2Error::WrongFamily { block: 0, .. })
+        ));
+        assert!(matches!(
+            parse_uf2(&good[..1024]),
+            Err(Uf2Error::IncompleteImage { have: 2, want: 4 })
+        ));
         let no_marker = build_uf2(&[0u8; 600], 0x1000_0000, FAMILY_RP2040);
         assert_eq!(parse_uf2(&no_marker).unwrap().firmware_version(), None);
-        assert_eq!(find_version_marker(b"SIPOSE_FW:1.2\0 SIPOSE_FW:3.4.5\0"), Some([3, 4, 5]));
+        assert_eq!(
+            find_version_marker(b"SIPOSE_FW:1.2\0 SIPOSE_FW:3.4.5\0"),
+            Some([3, 4, 5])
+        );
         assert_eq!(find_version_marker(b"SIPOSE_FW:1.2.3"), None);
     }
 }

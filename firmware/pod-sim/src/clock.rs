@@ -3,7 +3,10 @@
 
 /// Nanoseconds of CLOCK_MONOTONIC.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     debug_assert_eq!(rc, 0);
@@ -12,7 +15,10 @@ pub fn monotonic_ns() -> u64 {
 
 /// A timespec for a CLOCK_MONOTONIC instant or duration in nanoseconds.
 pub fn timespec_of_ns(ns: u64) -> libc::timespec {
-    libc::timespec { tv_sec: (ns / 1_000_000_000) as libc::time_t, tv_nsec: (ns % 1_000_000_000) as libc::c_long }
+    libc::timespec {
+        tv_sec: (ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+    }
 }
 
 /// The pod's own microsecond clock: starts at 0 at boot and runs `ppm` parts per million fast
@@ -26,7 +32,10 @@ pub struct PodClock {
 impl PodClock {
     /// A pod clock that booted at host time `boot_ns`, running `ppm` fast.
     pub fn new(boot_ns: u64, ppm: f64) -> Self {
-        PodClock { boot_ns, rate: 1.0 + ppm * 1e-6 }
+        PodClock {
+            boot_ns,
+            rate: 1.0 + ppm * 1e-6,
+        }
     }
 
     /// The host time the pod booted at.

@@ -45,7 +45,10 @@ pub struct FaultInjector {
 impl FaultInjector {
     /// An injector drawing from stream 2 of `seed`.
     pub fn new(settings: FaultSettings, seed: u64) -> Self {
-        FaultInjector { settings, rng: SimRng::new(seed, 2) }
+        FaultInjector {
+            settings,
+            rng: SimRng::new(seed, 2),
+        }
     }
 
     /// Decides the fate of `report`, flipping 1 to 3 of its bytes when it is corrupted.
@@ -55,7 +58,10 @@ impl FaultInjector {
         let corrupted = self.rng.chance(self.settings.corrupt_prob);
         let burst = self.rng.chance(self.settings.delay_prob);
         let jitter_ns = (self.rng.uniform() * self.settings.jitter_us * 1000.0) as u64;
-        let burst_ns = (self.rng.uniform_range(BURST_DELAY_MIN_NS as f64, BURST_DELAY_MAX_NS as f64)) as u64;
+        let burst_ns = (self
+            .rng
+            .uniform_range(BURST_DELAY_MIN_NS as f64, BURST_DELAY_MAX_NS as f64))
+            as u64;
         if lost {
             return Fate::Lost;
         }
@@ -68,7 +74,10 @@ impl FaultInjector {
                 report[at] ^= 1 + self.rng.below(255) as u8;
             }
         }
-        Fate::Sent { delay_ns: jitter_ns + if burst { burst_ns } else { 0 }, corrupted }
+        Fate::Sent {
+            delay_ns: jitter_ns + if burst { burst_ns } else { 0 },
+            corrupted,
+        }
     }
 }
 
@@ -82,7 +91,12 @@ mod tests {
 
     #[test]
     fn rates_are_honoured() {
-        let settings = FaultSettings { drop_prob: 0.05, corrupt_prob: 0.1, delay_prob: 0.02, jitter_us: 500.0 };
+        let settings = FaultSettings {
+            drop_prob: 0.05,
+            corrupt_prob: 0.1,
+            delay_prob: 0.02,
+            jitter_us: 500.0,
+        };
         let mut inj = FaultInjector::new(settings, 42);
         let n = 100_000;
         let (mut lost, mut corrupted, mut bursts, mut bad_crc) = (0usize, 0usize, 0usize, 0usize);
@@ -94,7 +108,10 @@ mod tests {
             pod_core::protocol::seal(&mut report);
             match inj.apply(&mut report) {
                 Fate::Lost => lost += 1,
-                Fate::Sent { delay_ns, corrupted: c } => {
+                Fate::Sent {
+                    delay_ns,
+                    corrupted: c,
+                } => {
                     corrupted += c as usize;
                     bad_crc += !crc_ok(&report) as usize;
                     if delay_ns >= BURST_DELAY_MIN_NS {
@@ -115,15 +132,27 @@ mod tests {
         assert!(within(corrupted, sent, 0.1), "corrupted {corrupted}");
         assert!(within(bursts, sent, 0.02), "bursts {bursts}");
         // Every corrupted report fails its CRC, bar the rare 2^-16 collision of a multi-byte flip.
-        assert!(bad_crc <= corrupted && bad_crc + 3 >= corrupted, "{bad_crc} of {corrupted}");
-        assert!(max_jitter_ns <= 500_000 && max_jitter_ns > 490_000, "{max_jitter_ns}");
+        assert!(
+            bad_crc <= corrupted && bad_crc + 3 >= corrupted,
+            "{bad_crc} of {corrupted}"
+        );
+        assert!(
+            max_jitter_ns <= 500_000 && max_jitter_ns > 490_000,
+            "{max_jitter_ns}"
+        );
     }
 
     #[test]
     fn no_faults_by_default() {
         let mut inj = FaultInjector::new(FaultSettings::default(), 1);
         let mut r = [7u8; 64];
-        assert_eq!(inj.apply(&mut r), Fate::Sent { delay_ns: 0, corrupted: false });
+        assert_eq!(
+            inj.apply(&mut r),
+            Fate::Sent {
+                delay_ns: 0,
+                corrupted: false
+            }
+        );
         assert_eq!(r, [7u8; 64]);
     }
 }

@@ -46,7 +46,12 @@ impl Link {
         // std sets SO_REUSEADDR on Unix, so a restarted pod can take its port back at once.
         let listener = TcpListener::bind(("127.0.0.1", port))?;
         listener.set_nonblocking(true)?;
-        Ok(Link { listener, conn: None, queue: VecDeque::new(), connections_accepted: 0 })
+        Ok(Link {
+            listener,
+            conn: None,
+            queue: VecDeque::new(),
+            connections_accepted: 0,
+        })
     }
 
     /// The port listened on.
@@ -66,12 +71,18 @@ impl Link {
 
     /// Whether the link can take another report now (a host is there and is keeping up).
     pub fn can_take_report(&self) -> bool {
-        self.conn.as_ref().is_some_and(|c| c.tx.len() < TX_BUFFER_LIMIT) && self.queue.len() < SEND_QUEUE_LIMIT
+        self.conn
+            .as_ref()
+            .is_some_and(|c| c.tx.len() < TX_BUFFER_LIMIT)
+            && self.queue.len() < SEND_QUEUE_LIMIT
     }
 
     /// Queues an input report to go out at `due_ns` at the earliest, after everything queued before it.
     pub fn enqueue_report(&mut self, due_ns: u64, report: [u8; 64]) {
-        let due_ns = self.queue.back().map_or(due_ns, |(last, _)| due_ns.max(*last));
+        let due_ns = self
+            .queue
+            .back()
+            .map_or(due_ns, |(last, _)| due_ns.max(*last));
         self.queue.push_back((due_ns, report));
     }
 
@@ -89,8 +100,16 @@ impl Link {
     /// Waits for socket activity or until `deadline_ns` (CLOCK_MONOTONIC), whichever comes first.
     pub fn wait_until(&self, deadline_ns: u64) {
         let mut fds = [
-            libc::pollfd { fd: self.listener.as_raw_fd(), events: libc::POLLIN, revents: 0 },
-            libc::pollfd { fd: -1, events: libc::POLLIN, revents: 0 },
+            libc::pollfd {
+                fd: self.listener.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            },
+            libc::pollfd {
+                fd: -1,
+                events: libc::POLLIN,
+                revents: 0,
+            },
         ];
         if let Some(c) = &self.conn {
             fds[1].fd = c.stream.as_raw_fd();
@@ -104,7 +123,14 @@ impl Link {
         }
         let timeout = crate::clock::timespec_of_ns(deadline_ns - now);
         // SAFETY: `fds` and `timeout` are valid for the call; a null sigmask keeps the current one.
-        unsafe { libc::ppoll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, &timeout, std::ptr::null()) };
+        unsafe {
+            libc::ppoll(
+                fds.as_mut_ptr(),
+                fds.len() as libc::nfds_t,
+                &timeout,
+                std::ptr::null(),
+            )
+        };
     }
 
     /// Accepts a waiting host and reads what the host sent; returns its requests in order.
@@ -141,8 +167,12 @@ impl Link {
                     let _ = stream.set_nodelay(true);
                     self.disconnect();
                     self.connections_accepted += 1;
-                    self.conn =
-                        Some(Connection { stream, decoder: FrameDecoder::new(), tx: Vec::new(), connected_ns: now_ns });
+                    self.conn = Some(Connection {
+                        stream,
+                        decoder: FrameDecoder::new(),
+                        tx: Vec::new(),
+                        connected_ns: now_ns,
+                    });
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => return,
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
@@ -154,7 +184,9 @@ impl Link {
 
     fn read_requests(&mut self) -> Vec<HostRequest> {
         let mut requests = Vec::new();
-        let Some(conn) = self.conn.as_mut() else { return requests };
+        let Some(conn) = self.conn.as_mut() else {
+            return requests;
+        };
         let mut buf = [0u8; 4096];
         let mut closed = false;
         loop {
@@ -188,7 +220,9 @@ impl Link {
     }
 
     fn push_frame(&mut self, channel: Channel, body: &[u8; 64]) {
-        let Some(conn) = self.conn.as_mut() else { return };
+        let Some(conn) = self.conn.as_mut() else {
+            return;
+        };
         let mut frame = [0u8; MAX_FRAME_LEN];
         match encode_frame(channel, body, &mut frame) {
             Ok(n) => conn.tx.extend_from_slice(&frame[..n]),
@@ -197,7 +231,9 @@ impl Link {
     }
 
     fn flush(&mut self) {
-        let Some(conn) = self.conn.as_mut() else { return };
+        let Some(conn) = self.conn.as_mut() else {
+            return;
+        };
         let mut gone = false;
         while !conn.tx.is_empty() {
             match conn.stream.write(&conn.tx) {

@@ -2,11 +2,11 @@
 //! exactly the report bytes the firmware sends, in real time over TCP or offline into a file.
 //! See `args::USAGE` for the command line and the crate README for the motion and fault models.
 
-use pod_sim::args::{self, ArgError, MotionChoice, Options};
-use pod_sim::{bootloader, faults, feed, link, motion, offline, raw_csv, realtime, sensor};
 use pod_core::calib::CalibRecord;
 use pod_core::pod::PodSettings;
 use pod_core::protocol::{BodyLocation, Hardware};
+use pod_sim::args::{self, ArgError, MotionChoice, Options};
+use pod_sim::{bootloader, faults, feed, link, motion, offline, raw_csv, realtime, sensor};
 use std::io::Write;
 use std::process::ExitCode;
 
@@ -17,6 +17,8 @@ enum SimError {
     Args(ArgError),
     /// A raw sample file is unreadable or malformed.
     Csv(raw_csv::CsvError),
+    /// The simulated IMU did not initialise through the driver.
+    Imu(feed::ImuError),
     /// A socket or file operation failed.
     Io(&'static str, std::io::Error),
 }
@@ -26,6 +28,7 @@ impl std::fmt::Display for SimError {
         match self {
             SimError::Args(e) => write!(f, "{e}\n\n{}", args::USAGE),
             SimError::Csv(e) => write!(f, "{e}"),
+            SimError::Imu(e) => write!(f, "the simulated ICM-45686 did not initialise: {e:?}"),
             SimError::Io(what, e) => write!(f, "{what}: {e}"),
         }
     }
@@ -52,7 +55,9 @@ fn main() -> ExitCode {
 }
 
 fn run_offline(o: &Options) -> Result<(), SimError> {
-    let (Some(raw), Some(out)) = (&o.raw, &o.out) else { unreachable!("args::parse checks offline paths") };
+    let (Some(raw), Some(out)) = (&o.raw, &o.out) else {
+        unreachable!("args::parse checks offline paths")
+    };
     let rows = raw_csv::read_raw_csv(raw).map_err(SimError::Csv)?;
     let (bytes, summary) = offline::run_offline(&rows, o.report_rate_hz, o.fw_version, o.serial);
     std::fs::write(out, bytes).map_err(|e| SimError::Io("cannot write --out", e))?;
@@ -66,15 +71,24 @@ fn run_offline(o: &Options) -> Result<(), SimError> {
 /// The record the pod finds in flash at boot: the flash file's, else none (a blank sector), with
 /// `--location` written into it as if the pod had been assigned and saved earlier.
 fn stored_record(o: &Options) -> Option<CalibRecord> {
-    let from_flash = o.flash.as_ref().and_then(|p| std::fs::read(p).ok()).and_then(|b| {
-        CalibRecord::from_bytes(&b).map_err(|e| eprintln!("pod-sim: flash record rejected: {e:?}")).ok()
-    });
+    let from_flash = o
+        .flash
+        .as_ref()
+        .and_then(|p| std::fs::read(p).ok())
+        .and_then(|b| {
+            CalibRecord::from_bytes(&b)
+                .map_err(|e| eprintln!("pod-sim: flash record rejected: {e:?}"))
+                .ok()
+        });
     match (from_flash, o.location.and_then(BodyLocation::from_u8)) {
         (Some(mut rec), Some(loc)) => {
             rec.body_location = loc;
             Some(rec)
         }
-        (None, Some(loc)) => Some(CalibRecord { body_location: loc, ..CalibRecord::default() }),
+        (None, Some(loc)) => Some(CalibRecord {
+            body_location: loc,
+            ..CalibRecord::default()
+        }),
         (rec, None) => rec,
     }
 }
@@ -82,12 +96,18 @@ fn stored_record(o: &Options) -> Option<CalibRecord> {
 fn run_realtime(o: &Options) -> Result<(), SimError> {
     let location = o.location.unwrap_or(0);
     let (motion, add_errors): (Box<dyn motion::MotionSource>, bool) = match &o.motion {
-        MotionChoice::Walk => (Box::new(motion::Walk::new(motion::Site::from_location(location))), true),
+        MotionChoice::Walk => (
+            Box::new(motion::Walk::new(motion::Site::from_location(location))),
+            true,
+        ),
         MotionChoice::Still => (Box::new(motion::Still::new()), true),
         // A recording has its own noise and bias.
-        MotionChoice::File(path) => {
-            (Box::new(raw_csv::CsvMotion::new(raw_csv::read_raw_csv(path).map_err(SimError::Csv)?)), false)
-        }
+        MotionChoice::File(path) => (
+            Box::new(raw_csv::CsvMotion::new(
+                raw_csv::read_raw_csv(path).map_err(SimError::Csv)?,
+            )),
+            false,
+        ),
     };
     // Appended to, so a pod restarted on the same log continues it (its seq starts again at 0).
     let truth_log = match &o.truth_log {
@@ -99,7 +119,8 @@ fn run_realtime(o: &Options) -> Result<(), SimError> {
                 .map_err(|e| SimError::Io("cannot open --truth-log", e))?;
             let is_new = f.metadata().map(|m| m.len() == 0).unwrap_or(true);
             if is_new {
-                f.write_all(b"seq,t_pod_us,t_host_ns\n").map_err(|e| SimError::Io("cannot write --truth-log", e))?;
+                f.write_all(b"seq,t_pod_us,t_host_ns\n")
+                    .map_err(|e| SimError::Io("cannot write --truth-log", e))?;
             }
             Some(f)
         }
@@ -115,7 +136,8 @@ fn run_realtime(o: &Options) -> Result<(), SimError> {
         stored: stored_record(o),
         flash_path: o.flash.clone(),
         clock_ppm: o.clock_ppm,
-        feed: feed::ImuFeed::new(motion, sensor::ImuModel::new(o.seed, add_errors)),
+        feed: feed::ImuFeed::new(motion, sensor::ImuModel::new(o.seed, add_errors), 400.0)
+            .map_err(SimError::Imu)?,
         faults: faults::FaultInjector::new(
             faults::FaultSettings {
                 drop_prob: o.drop_prob,
@@ -125,17 +147,23 @@ fn run_realtime(o: &Options) -> Result<(), SimError> {
             },
             o.seed,
         ),
+        i2c_error_prob: o.i2c_error_prob,
+        i2c_rng: pod_sim::rng::SimRng::new(o.seed, 3),
         disconnect_after_ns: o.disconnect_after_s.map(|s| (s * 1e9) as u64),
         truth_log,
     };
     set_fine_timer_slack();
-    let mut link = link::Link::bind(o.port.unwrap_or(0)).map_err(|e| SimError::Io("cannot listen", e))?;
+    let mut link =
+        link::Link::bind(o.port.unwrap_or(0)).map_err(|e| SimError::Io("cannot listen", e))?;
     let port = link.port();
     println!("LISTENING {port}");
     let _ = std::io::stdout().flush();
     let mut disconnect_done = false;
     loop {
-        match session.run(&mut link, &mut disconnect_done).map_err(|e| SimError::Io("truth log", e))? {
+        match session
+            .run(&mut link, &mut disconnect_done)
+            .map_err(|e| SimError::Io("truth log", e))?
+        {
             realtime::SessionEnd::RebootToBootloader => {
                 // The USB device goes away: nothing listens while the ROM bootloader runs.
                 drop(link);
@@ -146,7 +174,10 @@ fn run_realtime(o: &Options) -> Result<(), SimError> {
                         eprintln!("pod-sim: in bootloader, drive at {}", dir.display());
                         let version = drive.wait_for_firmware();
                         drive.unmount();
-                        eprintln!("pod-sim: flashed firmware {}.{}.{}", version[0], version[1], version[2]);
+                        eprintln!(
+                            "pod-sim: flashed firmware {}.{}.{}",
+                            version[0], version[1], version[2]
+                        );
                         session.settings.fw_version = version;
                     }
                     // No drive to copy to: the pod comes back with the firmware it had, as a pod whose

@@ -142,8 +142,13 @@ pub struct Still {
 impl Still {
     /// A pod at rest with a fixed tilt that puts gravity on all three axes.
     pub fn new() -> Self {
-        let rot = geom::mat_mul(&geom::rot_z(0.7), &geom::mat_mul(&geom::rot_y(0.15), &geom::rot_x(-0.1)));
-        Still { rot_world_from_sensor: rot }
+        let rot = geom::mat_mul(
+            &geom::rot_z(0.7),
+            &geom::mat_mul(&geom::rot_y(0.15), &geom::rot_x(-0.1)),
+        );
+        Still {
+            rot_world_from_sensor: rot,
+        }
     }
 }
 
@@ -185,8 +190,14 @@ impl Walk {
     pub fn new(site: Site) -> Self {
         let gait = gait_of(site);
         let [mx, my, mz] = gait.mount_xyz_rad;
-        let mount = geom::mat_mul(&geom::rot_x(mx), &geom::mat_mul(&geom::rot_y(my), &geom::rot_z(mz)));
-        Walk { gait, rot_segment_from_sensor: mount }
+        let mount = geom::mat_mul(
+            &geom::rot_x(mx),
+            &geom::mat_mul(&geom::rot_y(my), &geom::rot_z(mz)),
+        );
+        Walk {
+            gait,
+            rot_segment_from_sensor: mount,
+        }
     }
 
     fn angles(&self, t_s: f64) -> Angles {
@@ -216,7 +227,10 @@ impl Walk {
 
     /// The true sensor orientation at `t_s`.
     pub fn rot_world_from_sensor(&self, t_s: f64) -> Mat3 {
-        geom::mat_mul(&self.rot_world_from_segment(t_s), &self.rot_segment_from_sensor)
+        geom::mat_mul(
+            &self.rot_world_from_segment(t_s),
+            &self.rot_segment_from_sensor,
+        )
     }
 
     /// The true sensor orientation at `t_s` as a quaternion (w, x, y, z).
@@ -233,7 +247,10 @@ impl Walk {
             CIRCLE_RADIUS_M * (turn_rps * t_s).sin(),
             self.gait.pivot_height_m + BOB_AMP_M * bob_phase.sin(),
         ];
-        geom::add(&pivot, &geom::mat_vec(&self.rot_world_from_segment(t_s), &self.gait.lever_m))
+        geom::add(
+            &pivot,
+            &geom::mat_vec(&self.rot_world_from_segment(t_s), &self.gait.lever_m),
+        )
     }
 
     /// The sensor's acceleration in the world at `t_s` (gravity not included).
@@ -256,7 +273,10 @@ impl Walk {
             a.pitch_rate_rps * cr + a.yaw_rate_rps * cp * sr,
             -a.pitch_rate_rps * sr + a.yaw_rate_rps * cp * cr,
         ];
-        geom::mat_vec(&geom::transpose(&self.rot_segment_from_sensor), &omega_segment)
+        geom::mat_vec(
+            &geom::transpose(&self.rot_segment_from_sensor),
+            &omega_segment,
+        )
     }
 }
 
@@ -299,7 +319,10 @@ mod tests {
                 let truth = walk.quat_world_from_sensor(t_s + dt_s);
                 worst_rad = worst_rad.max(geom::quat_angle_between_rad(&q, &truth));
             }
-            assert!(worst_rad < 1e-3, "{site:?}: integrated gyro drifted {worst_rad} rad from the truth");
+            assert!(
+                worst_rad < 1e-3,
+                "{site:?}: integrated gyro drifted {worst_rad} rad from the truth"
+            );
         }
     }
 
@@ -311,7 +334,10 @@ mod tests {
             let h = 1e-6;
             let p0 = walk.position_world_m(0.0);
             let v0 = geom::scale(
-                &geom::add(&walk.position_world_m(h), &geom::scale(&walk.position_world_m(-h), -1.0)),
+                &geom::add(
+                    &walk.position_world_m(h),
+                    &geom::scale(&walk.position_world_m(-h), -1.0),
+                ),
                 0.5 / h,
             );
             // Stormer-Verlet from the exact first step: the world acceleration is recovered from what the
@@ -335,7 +361,10 @@ mod tests {
                 let err = geom::norm(&geom::add(&cur, &geom::scale(&truth, -1.0)));
                 worst_m = worst_m.max(err);
             }
-            assert!(worst_m < 2e-3, "{site:?}: double-integrated accel is {worst_m} m off the position");
+            assert!(
+                worst_m < 2e-3,
+                "{site:?}: double-integrated accel is {worst_m} m off the position"
+            );
         }
     }
 
@@ -355,9 +384,18 @@ mod tests {
                 }
             }
             // Walking: a few hundred deg/s at most, under 4 g, and rotation about more than one axis.
-            assert!(peak_gyr_rps > 0.3 && peak_gyr_rps < 8.0, "{site:?}: peak rate {peak_gyr_rps}");
-            assert!(peak_acc_mps2 > GRAVITY_MPS2 && peak_acc_mps2 < 40.0, "{site:?}: {peak_acc_mps2}");
-            assert!(axes_moving.iter().filter(|r| **r > 0.05).count() >= 2, "{site:?}: {axes_moving:?}");
+            assert!(
+                peak_gyr_rps > 0.3 && peak_gyr_rps < 8.0,
+                "{site:?}: peak rate {peak_gyr_rps}"
+            );
+            assert!(
+                peak_acc_mps2 > GRAVITY_MPS2 && peak_acc_mps2 < 40.0,
+                "{site:?}: {peak_acc_mps2}"
+            );
+            assert!(
+                axes_moving.iter().filter(|r| **r > 0.05).count() >= 2,
+                "{site:?}: {axes_moving:?}"
+            );
         }
     }
 

@@ -33,9 +33,11 @@ pub fn run_offline(
         serial,
     };
     let mut pod = Pod::new(settings, None);
-    pod.set_imu_who_am_i(crate::realtime::ICM45686_WHO_AM_I);
+    pod.set_imu_who_am_i(pod_core::icm45686::WHO_AM_I_VALUE);
     let t0_s = rows[0].t_s;
-    let mut out = Vec::with_capacity(rows.len() * 64 * usize::from(report_rate_hz) / imu_rate_hz.max(1.0) as usize);
+    let mut out = Vec::with_capacity(
+        rows.len() * 64 * usize::from(report_rate_hz) / imu_rate_hz.max(1.0) as usize,
+    );
     let mut reports = 0;
     for row in rows {
         let sample = RawSample {
@@ -51,5 +53,12 @@ pub fn run_offline(
             reports += 1;
         }
     }
-    (out, OfflineSummary { samples: rows.len(), reports, imu_rate_hz })
+    (
+        out,
+        OfflineSummary {
+            samples: rows.len(),
+            reports,
+            imu_rate_hz,
+        },
+    )
 }

@@ -48,9 +48,14 @@ impl std::fmt::Display for CsvError {
         match self {
             CsvError::Io(e) => write!(f, "cannot read raw sample file: {e}"),
             CsvError::BadHeader { found } => {
-                write!(f, "raw sample file header is {found:?}, expected {RAW_CSV_HEADER:?}")
+                write!(
+                    f,
+                    "raw sample file header is {found:?}, expected {RAW_CSV_HEADER:?}"
+                )
             }
-            CsvError::BadLine { line } => write!(f, "raw sample file line {line}: expected 7 numbers"),
+            CsvError::BadLine { line } => {
+                write!(f, "raw sample file line {line}: expected 7 numbers")
+            }
             CsvError::TimeNotIncreasing { line } => {
                 write!(f, "raw sample file line {line}: t_s does not increase")
             }
@@ -64,7 +69,9 @@ pub fn parse_raw_csv(text: &str) -> Result<Vec<RawRow>, CsvError> {
     let mut lines = text.lines();
     let header = lines.next().unwrap_or("").trim();
     if header != RAW_CSV_HEADER {
-        return Err(CsvError::BadHeader { found: header.to_string() });
+        return Err(CsvError::BadHeader {
+            found: header.to_string(),
+        });
     }
     let mut rows: Vec<RawRow> = Vec::new();
     for (i, line) in lines.enumerate() {
@@ -77,7 +84,10 @@ pub fn parse_raw_csv(text: &str) -> Result<Vec<RawRow>, CsvError> {
         let mut fields = line.split(',');
         for v in values.iter_mut() {
             let field = fields.next().ok_or(CsvError::BadLine { line: line_no })?;
-            *v = field.trim().parse().map_err(|_| CsvError::BadLine { line: line_no })?;
+            *v = field
+                .trim()
+                .parse()
+                .map_err(|_| CsvError::BadLine { line: line_no })?;
         }
         if fields.next().is_some() || values.iter().any(|v| !v.is_finite()) {
             return Err(CsvError::BadLine { line: line_no });
@@ -154,11 +164,20 @@ mod tests {
         let rows = parse_raw_csv(&good).unwrap();
         assert_eq!(rows.len(), 2);
         assert_eq!(rows[1].acc_sensor_mps2, [4.0, 5.0, 7.0]);
-        assert!(matches!(parse_raw_csv("t,a\n"), Err(CsvError::BadHeader { .. })));
+        assert!(matches!(
+            parse_raw_csv("t,a\n"),
+            Err(CsvError::BadHeader { .. })
+        ));
         let short = format!("{RAW_CSV_HEADER}\n0.0,1,2,3,4,5\n0.1,1,2,3,4,5,6\n");
-        assert!(matches!(parse_raw_csv(&short), Err(CsvError::BadLine { line: 2 })));
+        assert!(matches!(
+            parse_raw_csv(&short),
+            Err(CsvError::BadLine { line: 2 })
+        ));
         let back = format!("{RAW_CSV_HEADER}\n0.1,1,2,3,4,5,6\n0.1,1,2,3,4,5,6\n");
-        assert!(matches!(parse_raw_csv(&back), Err(CsvError::TimeNotIncreasing { line: 3 })));
+        assert!(matches!(
+            parse_raw_csv(&back),
+            Err(CsvError::TimeNotIncreasing { line: 3 })
+        ));
     }
 
     #[test]

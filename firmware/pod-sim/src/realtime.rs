@@ -10,13 +10,12 @@ use crate::clock::{monotonic_ns, PodClock};
 use crate::faults::{Fate, FaultInjector};
 use crate::feed::ImuFeed;
 use crate::link::{HostRequest, Link};
+use crate::rng::SimRng;
 use pod_core::calib::CalibRecord;
-use pod_core::pod::{Action, Pod, PodSettings};
+use pod_core::icm45686::{self, ImuSample};
+use pod_core::pod::{Action, Pod, PodSettings, RawSample};
 use std::io::Write;
 use std::path::PathBuf;
-
-/// The ICM-45686's WHO_AM_I value, which the simulated IMU answers.
-pub const ICM45686_WHO_AM_I: u8 = 0xE9;
 
 /// How long the pod keeps answering after REBOOT_BOOTLOADER before it leaves the bus (ns).
 pub const REBOOT_GRACE_NS: u64 = 100_000_000;
@@ -38,10 +37,14 @@ pub struct Session {
     pub flash_path: Option<PathBuf>,
     /// Pod clock rate error (ppm).
     pub clock_ppm: f64,
-    /// The sensor readings.
+    /// The simulated IMU behind the firmware's driver.
     pub feed: ImuFeed,
     /// Link faults.
     pub faults: FaultInjector,
+    /// Probability an IMU poll hits an I2C NACK.
+    pub i2c_error_prob: f64,
+    /// Random stream of the I2C faults.
+    pub i2c_rng: SimRng,
     /// Drop the host this long after it connected (once per process).
     pub disconnect_after_ns: Option<u64>,
     /// `seq,t_pod_us,t_host_ns` per generated report.
@@ -65,19 +68,26 @@ pub struct SessionStats {
 
 impl Session {
     /// Runs the pod until the host reboots it into the bootloader.
-    pub fn run(&mut self, link: &mut Link, disconnect_done: &mut bool) -> std::io::Result<SessionEnd> {
+    pub fn run(
+        &mut self,
+        link: &mut Link,
+        disconnect_done: &mut bool,
+    ) -> std::io::Result<SessionEnd> {
         let clock = PodClock::new(monotonic_ns(), self.clock_ppm);
         let mut pod = Pod::new(self.settings, self.stored);
         if self.stored.is_none() {
             pod.note_stored_record_invalid();
         }
-        pod.set_imu_who_am_i(ICM45686_WHO_AM_I);
+        pod.set_imu_who_am_i(self.feed.who_am_i().unwrap_or(0));
         let period_ns = 1_000_000_000 / u64::from(self.settings.fusion_rate_hz.max(1));
         let mut stats = SessionStats::default();
         let mut next_sample_ns = clock.boot_ns();
         let mut reboot_at_ns: Option<u64> = None;
         loop {
-            let deadline_ns = [link.next_due_ns(), reboot_at_ns].into_iter().flatten().fold(next_sample_ns, u64::min);
+            let deadline_ns = [link.next_due_ns(), reboot_at_ns]
+                .into_iter()
+                .flatten()
+                .fold(next_sample_ns, u64::min);
             link.wait_until(deadline_ns);
             let now_ns = monotonic_ns();
             for request in link.service(now_ns) {
@@ -111,9 +121,11 @@ impl Session {
                 next_sample_ns += period_ns;
             }
             link.flush_due(monotonic_ns());
-            if let (Some(after_ns), Some(since_ns), false) =
-                (self.disconnect_after_ns, link.connected_ns(), *disconnect_done)
-            {
+            if let (Some(after_ns), Some(since_ns), false) = (
+                self.disconnect_after_ns,
+                link.connected_ns(),
+                *disconnect_done,
+            ) {
                 if now_ns >= since_ns + after_ns {
                     link.disconnect();
                     *disconnect_done = true;
@@ -130,17 +142,62 @@ impl Session {
         link: &mut Link,
         stats: &mut SessionStats,
     ) -> std::io::Result<()> {
-        let t_s = (t_host_ns - clock.boot_ns()) as f64 * 1e-9;
-        let sample = self.feed.sample(t_s, clock.pod_us(t_host_ns));
-        stats.samples += 1;
-        let Some(mut report) = pod.update(&sample) else { return Ok(()) };
+        let t_chip_us = (t_host_ns - clock.boot_ns()) / 1000;
+        let period_us = self.feed.period_us();
+        if self.i2c_rng.chance(self.i2c_error_prob) {
+            self.feed.fail_next_transfer();
+        }
+        let samples: Vec<ImuSample> = match self.feed.poll(t_chip_us) {
+            Ok(samples) => samples.to_vec(),
+            Err(e) => {
+                // As the firmware: count it, flag it, re-initialise the chip, carry on.
+                if matches!(e, icm45686::Error::FifoOverflow) {
+                    pod.note_fifo_overflow();
+                } else {
+                    pod.note_imu_error();
+                }
+                if self.feed.reinit().is_ok() {
+                    pod.note_imu_reinit();
+                }
+                return Ok(());
+            }
+        };
+        let n = samples.len();
+        for (i, s) in samples.iter().enumerate() {
+            // Oldest first, one ODR period apart, the newest taken at this tick.
+            let age_ns = ((n - 1 - i) as f64 * period_us * 1000.0) as u64;
+            let t_sample_ns = t_host_ns - age_ns;
+            let raw = RawSample {
+                t_us: clock.pod_us(t_sample_ns),
+                gyr_sensor_rps: s.gyr_sensor_rps,
+                acc_sensor_mps2: s.acc_sensor_mps2,
+                temperature_c: s.temperature_c,
+                acc_over_range: s.acc_over_range,
+                gyr_over_range: s.gyr_over_range,
+            };
+            stats.samples += 1;
+            if let Some(report) = pod.update(&raw) {
+                self.emit(pod, report, t_sample_ns, link, stats)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn emit(
+        &mut self,
+        pod: &mut Pod,
+        mut report: [u8; 64],
+        t_sample_ns: u64,
+        link: &mut Link,
+        stats: &mut SessionStats,
+    ) -> std::io::Result<()> {
         stats.reports += 1;
         if let Some(log) = self.truth_log.as_mut() {
             let seq = u32::from_le_bytes([report[4], report[5], report[6], report[7]]);
             let mut t = [0u8; 8];
             t.copy_from_slice(&report[8..16]);
             // One write per line, so a killed simulator leaves a complete log up to its last report.
-            log.write_all(format!("{seq},{},{t_host_ns}\n", u64::from_le_bytes(t)).as_bytes())?;
+            log.write_all(format!("{seq},{},{t_sample_ns}\n", u64::from_le_bytes(t)).as_bytes())?;
         }
         if !link.can_take_report() {
             pod.report_dropped();
@@ -149,9 +206,12 @@ impl Session {
         }
         match self.faults.apply(&mut report) {
             Fate::Lost => stats.lost_on_link += 1,
-            Fate::Sent { delay_ns, corrupted } => {
+            Fate::Sent {
+                delay_ns,
+                corrupted,
+            } => {
                 stats.corrupted += corrupted as u64;
-                link.enqueue_report(t_host_ns + delay_ns, report);
+                link.enqueue_report(t_sample_ns + delay_ns, report);
             }
         }
         Ok(())

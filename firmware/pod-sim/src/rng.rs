@@ -53,18 +53,24 @@ mod tests {
 
     #[test]
     fn same_seed_same_stream_same_numbers_and_streams_differ() {
-        let a: Vec<f64> = (0..5).map({
-            let mut r = SimRng::new(7, 1);
-            move |_| r.uniform()
-        }).collect();
-        let b: Vec<f64> = (0..5).map({
-            let mut r = SimRng::new(7, 1);
-            move |_| r.uniform()
-        }).collect();
-        let c: Vec<f64> = (0..5).map({
-            let mut r = SimRng::new(7, 2);
-            move |_| r.uniform()
-        }).collect();
+        let a: Vec<f64> = (0..5)
+            .map({
+                let mut r = SimRng::new(7, 1);
+                move |_| r.uniform()
+            })
+            .collect();
+        let b: Vec<f64> = (0..5)
+            .map({
+                let mut r = SimRng::new(7, 1);
+                move |_| r.uniform()
+            })
+            .collect();
+        let c: Vec<f64> = (0..5)
+            .map({
+                let mut r = SimRng::new(7, 2);
+                move |_| r.uniform()
+            })
+            .collect();
         assert_eq!(a, b);
         assert_ne!(a, c);
     }

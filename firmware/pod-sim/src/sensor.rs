@@ -49,7 +49,11 @@ impl ImuModel {
     pub fn new(seed: u64, add_errors: bool) -> Self {
         let mut rng = SimRng::new(seed, 1);
         let gyr_bias_rps = [0; 3].map(|_| rng.uniform_range(-GYR_BIAS_MAX_RPS, GYR_BIAS_MAX_RPS));
-        ImuModel { rng, gyr_bias_rps, add_errors }
+        ImuModel {
+            rng,
+            gyr_bias_rps,
+            add_errors,
+        }
     }
 
     /// The constant gyro bias this IMU adds (zero when errors are off).
@@ -92,7 +96,10 @@ mod tests {
 
     #[test]
     fn bias_is_seeded_and_noise_has_the_datasheet_spread() {
-        let truth = TrueImu { gyr_sensor_rps: [0.1, 0.0, -0.2], acc_sensor_mps2: [0.0, 0.0, GRAVITY_MPS2] };
+        let truth = TrueImu {
+            gyr_sensor_rps: [0.1, 0.0, -0.2],
+            acc_sensor_mps2: [0.0, 0.0, GRAVITY_MPS2],
+        };
         let mut a = ImuModel::new(5, true);
         let b = ImuModel::new(5, true);
         assert_eq!(a.gyr_bias_rps(), b.gyr_bias_rps());
@@ -101,7 +108,8 @@ mod tests {
         let mut sum = 0.0;
         let mut sum_sq = 0.0;
         for k in 0..n {
-            let x = a.measure(&truth, k as f64 / 400.0).gyr_sensor_rps[0] - 0.1 - a.gyr_bias_rps()[0];
+            let x =
+                a.measure(&truth, k as f64 / 400.0).gyr_sensor_rps[0] - 0.1 - a.gyr_bias_rps()[0];
             sum += x;
             sum_sq += x * x;
         }
@@ -113,12 +121,21 @@ mod tests {
     #[test]
     fn clipping_sets_the_over_range_flags() {
         let mut m = ImuModel::new(1, false);
-        let truth = TrueImu { gyr_sensor_rps: [80.0, 0.0, 0.0], acc_sensor_mps2: [0.0, 400.0, 0.0] };
+        let truth = TrueImu {
+            gyr_sensor_rps: [80.0, 0.0, 0.0],
+            acc_sensor_mps2: [0.0, 400.0, 0.0],
+        };
         let out = m.measure(&truth, 0.0);
         assert!(out.gyr_over_range && out.acc_over_range);
         assert_eq!(out.gyr_sensor_rps[0], GYR_FULL_SCALE_RPS);
         assert_eq!(out.acc_sensor_mps2[1], ACC_FULL_SCALE_MPS2);
-        let calm = m.measure(&TrueImu { gyr_sensor_rps: [1.0; 3], acc_sensor_mps2: [9.8; 3] }, 0.0);
+        let calm = m.measure(
+            &TrueImu {
+                gyr_sensor_rps: [1.0; 3],
+                acc_sensor_mps2: [9.8; 3],
+            },
+            0.0,
+        );
         assert!(!calm.gyr_over_range && !calm.acc_over_range);
     }
 }

@@ -17,7 +17,12 @@ fn still(t_us: u64) -> RawSample {
 }
 
 /// Runs `n` samples at 400 Hz from `t0`; returns the decoded reports and the next time.
-fn run(pod: &mut Pod, t0: u64, n: u64, f: impl Fn(u64) -> RawSample) -> (std::vec::Vec<SampleReport>, u64) {
+fn run(
+    pod: &mut Pod,
+    t0: u64,
+    n: u64,
+    f: impl Fn(u64) -> RawSample,
+) -> (std::vec::Vec<SampleReport>, u64) {
     let mut out = std::vec::Vec::new();
     let mut t = t0;
     for _ in 0..n {
@@ -48,7 +53,11 @@ fn decimates_to_the_report_rate_with_consecutive_seq() {
     assert_eq!(last.temperature_cdeg, 3150);
     // Gravity is removed and the on-line bias estimate is subtracted from the reported gyro.
     assert!(last.acc_world_mps2.iter().all(|a| a.abs() < 0.02));
-    assert!(last.gyr_sensor_rps.iter().all(|g| g.abs() < 0.001), "{:?}", last.gyr_sensor_rps);
+    assert!(
+        last.gyr_sensor_rps.iter().all(|g| g.abs() < 0.001),
+        "{:?}",
+        last.gyr_sensor_rps
+    );
     // SET_RATE 50 -> every 8th sample.
     pod.handle_command(&CommandReport::set_rate(1, 50).encode(), 11_000_000);
     assert_eq!(result(&mut pod, 11_000_000).status, CommandStatus::Ok);
@@ -84,7 +93,14 @@ fn imu_errors_flag_count_and_show_on_the_led() {
     assert!(!reports[1].flags.contains(SampleFlags::IMU_ERROR));
     assert_eq!(pod.led_code(t), LedCode::Ok);
     let info = pod.info(t);
-    assert_eq!((info.i2c_error_count, info.imu_reinit_count, info.fifo_overflow_count), (1, 1, 1));
+    assert_eq!(
+        (
+            info.i2c_error_count,
+            info.imu_reinit_count,
+            info.fifo_overflow_count
+        ),
+        (1, 1, 1)
+    );
     pod.handle_command(&CommandReport::new(Command::ResetCounters, 3).encode(), t);
     assert_eq!(pod.info(t).i2c_error_count, 0);
 }
@@ -123,8 +139,13 @@ fn gyro_calibration_runs_pending_then_applies_the_bias() {
     let info = pod.info(t);
     assert_ne!(info.calib_flags & calib_flags::GYRO_BIAS_STORED, 0);
     // The saved record carries the bias.
-    let action = pod.handle_command(&CommandReport::new(Command::SaveCalibration, 79).encode(), t);
-    let Action::SaveCalibration(rec) = action else { panic!("{action:?}") };
+    let action = pod.handle_command(
+        &CommandReport::new(Command::SaveCalibration, 79).encode(),
+        t,
+    );
+    let Action::SaveCalibration(rec) = action else {
+        panic!("{action:?}")
+    };
     assert!(rec.gyro_bias_valid() && rec.gyro_bias_rps == bias);
     pod.note_save_failed();
     assert_eq!(result(&mut pod, t).status, CommandStatus::FlashError);
@@ -153,7 +174,10 @@ fn calibration_refused_or_aborted_when_moving() {
 #[test]
 fn accel_calibration_scales_the_vertical_axis() {
     let mut pod = Pod::new(PodSettings::default(), None);
-    let heavy = |t: u64| RawSample { acc_sensor_mps2: [0.0, 0.0, 9.9], ..still(t) };
+    let heavy = |t: u64| RawSample {
+        acc_sensor_mps2: [0.0, 0.0, 9.9],
+        ..still(t)
+    };
     let (_, t) = run(&mut pod, 0, 400, heavy);
     pod.handle_command(&CommandReport::calibrate_accel(9, 500).encode(), t);
     let (_, t) = run(&mut pod, t, 220, heavy);
@@ -169,7 +193,10 @@ fn accel_calibration_scales_the_vertical_axis() {
 fn commands_validate_arguments_and_crc() {
     let mut pod = Pod::new(PodSettings::default(), None);
     assert_eq!(result(&mut pod, 0).status, CommandStatus::NoCommand);
-    pod.handle_command(&CommandReport::set_body_location(1, BodyLocation::Head).encode(), 10);
+    pod.handle_command(
+        &CommandReport::set_body_location(1, BodyLocation::Head).encode(),
+        10,
+    );
     assert_eq!(pod.body_location(), BodyLocation::Head);
     let mut bad_loc = CommandReport::set_body_location(2, BodyLocation::Head);
     bad_loc.args[0] = 9;
@@ -220,7 +247,9 @@ fn time_sync_identify_and_info() {
     );
     assert_eq!(pod.led_code(t + 1000), LedCode::Identify);
     let (reports, t2) = run(&mut pod, t, 4, still);
-    assert!(reports[0].flags.contains(SampleFlags::TIME_SYNCED | SampleFlags::IDENTIFYING));
+    assert!(reports[0]
+        .flags
+        .contains(SampleFlags::TIME_SYNCED | SampleFlags::IDENTIFYING));
     assert_eq!(pod.led_code(t + 1_000_001), LedCode::Ok);
     let info = InfoReport::decode(&pod.feature_report(0x02, t2).unwrap()).unwrap();
     assert_eq!(info.hardware, Hardware::Rp2350);
@@ -257,6 +286,9 @@ fn measures_the_real_rate_and_uses_a_stored_record() {
     let mhz = info.measured_imu_rate_mhz;
     assert!((409_550..=409_650).contains(&mhz), "{mhz}");
     assert!((2999..=3001).contains(&reports), "{reports}");
-    assert_eq!(info.calib_flags, calib_flags::GYRO_BIAS_STORED | calib_flags::LOADED_FROM_FLASH);
+    assert_eq!(
+        info.calib_flags,
+        calib_flags::GYRO_BIAS_STORED | calib_flags::LOADED_FROM_FLASH
+    );
     assert!((info.gyro_bias_rps[0] - 0.004).abs() < 0.001);
 }

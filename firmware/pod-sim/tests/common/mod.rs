@@ -25,8 +25,12 @@ impl SimProcess {
             .spawn()
             .expect("spawn pod-sim");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let port = line.strip_prefix("LISTENING ").and_then(|p| p.trim().parse().ok());
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let port = line
+            .strip_prefix("LISTENING ")
+            .and_then(|p| p.trim().parse().ok());
         let port = port.unwrap_or_else(|| panic!("first line was {line:?}"));
         SimProcess { child, port }
     }
@@ -82,8 +86,16 @@ fn monotonic_ns() -> u64 {
 impl Host {
     pub fn connect(port: u16) -> Host {
         let stream = TcpStream::connect(("127.0.0.1", port)).expect("connect to pod-sim");
-        stream.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
-        Host { stream, decoder: FrameDecoder::new(), inputs: Vec::new(), features: Vec::new(), closed: false }
+        stream
+            .set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        Host {
+            stream,
+            decoder: FrameDecoder::new(),
+            inputs: Vec::new(),
+            features: Vec::new(),
+            closed: false,
+        }
     }
 
     pub fn bad_frame_count(&self) -> u32 {
@@ -106,13 +118,20 @@ impl Host {
                             report.copy_from_slice(f.body());
                         }
                         match f.channel {
-                            Channel::Input => inputs.push(Received { report, t_host_ns: now }),
+                            Channel::Input => inputs.push(Received {
+                                report,
+                                t_host_ns: now,
+                            }),
                             Channel::Feature => features.push(report),
                             _ => {}
                         }
                     });
                 }
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
                 Err(_) => self.closed = true,
             }
         }
