@@ -34,8 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     groups = parser.add_subparsers(dest="group", metavar="COMMAND")
     groups.required = True
     # Each command group adds its own subparsers; later issues add theirs here.
-    from edge import cli_pods
+    from edge import cli_pods, demo
 
+    demo.register(groups)
     cli_pods.register(groups)
     return parser
 

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edge.pods.fusion_eval import quat_mul
+
 WHO_AM_I = 0xE9
 REG_PWR_MGMT0 = 0x10
 REG_INT1_CONFIG0 = 0x16
@@ -77,19 +79,6 @@ NO_DATA = -32768
 # --- motions: truth as a function of time ------------------------------------------------------------
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
 def _rotate_inverse(q: np.ndarray, v_world: np.ndarray) -> np.ndarray:
     """R(q)^T v: a world vector expressed in the sensor frame."""
     w, x, y, z = q
@@ -117,7 +106,7 @@ class ConstantRotation:
         axis = axis / np.linalg.norm(axis)
         half = 0.5 * self.rate_rps * t_s
         step = np.concatenate([[math.cos(half)], math.sin(half) * axis])
-        return _quat_mul(np.asarray(self.quat0_world_from_sensor, dtype=float), step)
+        return quat_mul(np.asarray(self.quat0_world_from_sensor, dtype=float), step)
 
     def gyr_sensor_rps(self, t_s: float) -> np.ndarray:
         axis = np.asarray(self.axis_sensor, dtype=float)

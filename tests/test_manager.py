@@ -8,6 +8,7 @@ lets a test send exactly the sequence an edge case needs (late, duplicate, reboo
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import threading
@@ -17,64 +18,31 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from podkit import PodPeer, make_info, make_sample
 
-from edge.pods.framing import Channel, FrameDecoder, encode_frame
 from edge.pods.locations import LocationsError, PodLocations
-from edge.pods.manager import ManagerSettings, PodManager
-from edge.pods.protocol import (
-    BodyLocation,
-    CalibFlags,
-    Hardware,
-    InfoReport,
-    LedCode,
-    ReportId,
-    SampleFlags,
-    SampleReport,
-)
-from edge.pods.simulator import SimPod
+from edge.pods.manager import ManagerSettings, PodHistory, PodManager, PodStats
+from edge.pods.protocol import BodyLocation
+from edge.pods.simulator import SimPod, read_truth_log
 
 SERIAL = "5350AA0000000042"
 PERIOD_US = 5000
 
 
-def info_report(serial: str = SERIAL, location: BodyLocation = BodyLocation.HEAD) -> bytes:
-    return InfoReport(
-        fw_version=(0, 1, 0),
-        hardware=Hardware.SIMULATOR,
-        serial=serial,
-        body_location=location,
-        imu_who_am_i=0xE9,
-        report_rate_hz=200,
-        fusion_rate_hz=400,
-        measured_imu_rate_mhz=400_000,
-        uptime_ms=0,
-        usb_dropped_count=0,
-        i2c_error_count=0,
-        imu_reinit_count=0,
-        fifo_overflow_count=0,
-        calib_flags=CalibFlags(0),
-        status=LedCode.OK,
-        gyro_bias_rps=(0.0, 0.0, 0.0),
-        temperature_c=25.0,
-    ).encode()
-
-
 def sample_report(seq: int, t_pod_us: int, dropped_count: int = 0, angle_rad: float = 0.0) -> bytes:
-    return SampleReport(
+    """A HEAD pod's sample turned `angle_rad` about z; acc x carries the seq, to check interpolation."""
+    return make_sample(
         seq=seq,
         t_pod_us=t_pod_us,
-        flags=SampleFlags(0),
         quat_world_from_sensor=(float(np.cos(angle_rad / 2)), 0.0, 0.0, float(np.sin(angle_rad / 2))),
         acc_world_mps2=(float(seq), 0.0, 0.0),
-        gyr_sensor_rps=(0.0, 0.0, 0.0),
-        temperature_c=25.0,
         dropped_count=dropped_count,
         body_location=BodyLocation.HEAD,
     ).encode()
 
 
 class ScriptedPod:
-    """A TCP peer that, per connection, answers INFO and sends one script of input reports at 200 Hz."""
+    """A TCP server that, per connection, runs a `PodPeer` sending one script of input reports at 200 Hz."""
 
     def __init__(self, scripts: list[list[bytes]]) -> None:
         self.scripts = scripts
@@ -89,38 +57,16 @@ class ScriptedPod:
         return f"sim://127.0.0.1:{self.port}"
 
     def _serve(self) -> None:
+        info = make_info(serial=SERIAL, body_location=BodyLocation.HEAD)
         for script in self.scripts:
             conn, _ = self.server.accept()
-            stop = threading.Event()
-            threading.Thread(target=self._answer_features, args=(conn, stop), daemon=True).start()
-            time.sleep(0.2)  # let the host read INFO first, as a pod's stream starts with the link
-            for report in script:
-                conn.sendall(encode_frame(Channel.INPUT, report) if len(report) == 64 else report)
-                time.sleep(PERIOD_US / 1e6)
+            # The pause lets the host read INFO first, as a pod's stream starts with the link.
+            peer = PodPeer(conn.fileno(), info=info, script=script, script_delay_s=0.2)
+            peer.script_done.wait()
             time.sleep(0.2)
-            stop.set()
+            peer.stop()
             conn.close()
         self.done.set()
-
-    @staticmethod
-    def _answer_features(conn: socket.socket, stop: threading.Event) -> None:
-        decoder = FrameDecoder()
-        conn.settimeout(0.05)
-        while not stop.is_set():
-            try:
-                data = conn.recv(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if not data:
-                return
-            for channel, body in decoder.feed(data):
-                if channel == Channel.GET_FEATURE and body[0] == ReportId.INFO:
-                    try:
-                        conn.sendall(encode_frame(Channel.FEATURE, info_report()))
-                    except OSError:
-                        return
 
     def close(self) -> None:
         self.server.close()
@@ -133,7 +79,7 @@ def no_usb_settings() -> Iterator[ManagerSettings]:
 
 def run_scripts(scripts: list[list[bytes]], settings: ManagerSettings) -> PodManager:
     peer = ScriptedPod(scripts)
-    manager = PodManager(ManagerSettings(**{**settings.__dict__, "urls": (peer.url,)}))
+    manager = PodManager(dataclasses.replace(settings, urls=(peer.url,)))
     manager.start()
     try:
         assert peer.done.wait(30.0), "the scripted pod did not finish"
@@ -204,7 +150,7 @@ def test_samples_at_uses_locations_and_flags_gaps(no_usb_settings: ManagerSettin
     reports = [sample_report(s, s * PERIOD_US, angle_rad=s * 0.01) for s in range(200)]
     peer = ScriptedPod([reports])
     locations = PodLocations({SERIAL: BodyLocation.PELVIS}, path=tmp_path / "pods.json")
-    settings = ManagerSettings(**{**no_usb_settings.__dict__, "urls": (peer.url,)})
+    settings = dataclasses.replace(no_usb_settings, urls=(peer.url,))
     with PodManager(settings, locations) as manager:
         assert peer.done.wait(30.0)
         history = manager.history(SERIAL)
@@ -290,12 +236,6 @@ WARM_UP_S = 2.0
 CLOCK_TOLERANCE_S = 1e-3
 
 
-def read_truth(path: Path) -> dict[int, int]:
-    """seq -> t_host_ns (CLOCK_MONOTONIC at the simulated IMU sample) from a pod-sim truth log."""
-    rows = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
-    return {int(seq): int(t_host_ns) for seq, _t_pod_us, t_host_ns in rows}
-
-
 def clock_errors_s(
     history_seq: np.ndarray, history_t_host_s: np.ndarray, truth: dict[int, int]
 ) -> np.ndarray:
@@ -344,7 +284,7 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
         history = histories[sim.serial]
         if sim is killed:
             continue
-        truth = read_truth(sim.truth_log)
+        truth = read_truth_log(sim.truth_log)
         expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
         got = set(history.seq.tolist())
         arrived = len(got & expected) / len(expected)
@@ -359,7 +299,7 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
     # The killed pod: re-attached, its reboot seen, its gap counted.
     st = stats[killed.serial]
     assert st.reconnects == 1 and st.reboots == 1, st
-    truth_a, truth_b = read_truth(killed.truth_log), read_truth(restarted.truth_log)
+    truth_a, truth_b = read_truth_log(killed.truth_log), read_truth_log(restarted.truth_log)
     history = histories[killed.serial]
     restart_at = int(np.flatnonzero(np.diff(history.seq) < 0)[0]) + 1
     seq_a, seq_b = history.seq[:restart_at], history.seq[restart_at:]
@@ -390,6 +330,26 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
     )
 
 
+def run_one_sim(
+    tmp_path: Path, faults: dict[str, object], settings: ManagerSettings | None = None
+) -> tuple[PodStats, PodHistory, dict[int, int], set[int]]:
+    """One pod-sim with `faults` under a manager for 5 s: its stats, the buffered seqs, the truth log,
+    and the seqs the pod generated across the buffered span."""
+    sim = launch_sim(tmp_path, 0, faults, truth_name="truth.csv")
+    settings = dataclasses.replace(settings or ManagerSettings(scan_usb=False), urls=(sim.url,))
+    try:
+        with PodManager(settings) as manager:
+            assert manager.wait_for_pods(1, timeout_s=10.0)
+            time.sleep(5.0)
+            st = manager.stats()[sim.serial]
+            history = manager.history(sim.serial)
+    finally:
+        sim.stop()
+    truth = read_truth_log(sim.truth_log)
+    expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
+    return st, history, truth, expected
+
+
 @pytest.mark.parametrize(
     ("faults", "kind"),
     [
@@ -399,18 +359,7 @@ def test_six_pods_ten_seconds_clock_fit_and_a_killed_pod(tmp_path: Path) -> None
     ],
 )
 def test_fault_injection_is_counted_exactly(tmp_path: Path, faults: dict[str, object], kind: str) -> None:
-    sim = launch_sim(tmp_path, 0, faults, truth_name="truth.csv")
-    settings = ManagerSettings(urls=(sim.url,), scan_usb=False)
-    try:
-        with PodManager(settings) as manager:
-            assert manager.wait_for_pods(1, timeout_s=10.0)
-            time.sleep(5.0)
-            st = manager.stats()[sim.serial]
-            history = manager.history(sim.serial)
-    finally:
-        sim.stop()
-    truth = read_truth(sim.truth_log)
-    expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
+    st, history, truth, expected = run_one_sim(tmp_path, faults)
     got = set(history.seq.tolist())
     assert got <= expected
     absent = len(expected - got)
@@ -429,19 +378,9 @@ def test_fault_injection_is_counted_exactly(tmp_path: Path, faults: dict[str, ob
 
 
 def test_link_drop_is_reattached_and_its_gap_counted_exactly(tmp_path: Path) -> None:
-    sim = launch_sim(tmp_path, 0, {"disconnect_after_s": 2.0}, truth_name="truth.csv")
     # The manager waits a while before reopening, so the pod really misses samples meanwhile.
-    settings = ManagerSettings(urls=(sim.url,), scan_usb=False, retry_interval_s=0.3)
-    try:
-        with PodManager(settings) as manager:
-            assert manager.wait_for_pods(1, timeout_s=10.0)
-            time.sleep(5.0)
-            st = manager.stats()[sim.serial]
-            history = manager.history(sim.serial)
-    finally:
-        sim.stop()
-    truth = read_truth(sim.truth_log)
-    expected = truth_span(truth, int(history.seq[0]), int(history.seq[-1]))
+    settings = ManagerSettings(scan_usb=False, retry_interval_s=0.3)
+    st, history, _, expected = run_one_sim(tmp_path, {"disconnect_after_s": 2.0}, settings)
     absent = len(expected - set(history.seq.tolist()))
     assert st.reconnects == 1 and st.reboots == 0, st
     assert absent > 0.2 * 200  # at least the retry interval's worth

@@ -5,7 +5,9 @@ from __future__ import annotations
 import math
 import struct
 
+import podkit
 import pytest
+from podkit import reseal
 
 from edge.pods.errors import ProtocolError
 from edge.pods.protocol import (
@@ -29,32 +31,29 @@ from edge.pods.protocol import (
     decode_report,
 )
 
+# Every field away from zero, and the extremes of the integer ones, so a misplaced offset shows.
+LAYOUT_SAMPLE: dict[str, object] = dict(
+    seq=0xDEADBEEF,
+    t_pod_us=0x0123_4567_89AB_CDEF,
+    flags=SampleFlags.AT_REST | SampleFlags.TIME_SYNCED,
+    quat_world_from_sensor=(0.5, -0.5, 0.5, -0.5),
+    acc_world_mps2=(-3.5, 0.125, 156.75),
+    gyr_sensor_rps=(69.75, -69.75, 0.0),
+    temperature_c=-12.34,
+    dropped_count=65535,
+    body_location=BodyLocation.RIGHT_LOWER_LEG,
+)
+
 
 def make_sample(**overrides: object) -> SampleReport:
-    fields: dict[str, object] = dict(
-        seq=0xDEADBEEF,
-        t_pod_us=0x0123_4567_89AB_CDEF,
-        flags=SampleFlags.AT_REST | SampleFlags.TIME_SYNCED,
-        quat_world_from_sensor=(0.5, -0.5, 0.5, -0.5),
-        acc_world_mps2=(-3.5, 0.125, 156.75),
-        gyr_sensor_rps=(69.75, -69.75, 0.0),
-        temperature_c=-12.34,
-        dropped_count=65535,
-        body_location=BodyLocation.RIGHT_LOWER_LEG,
-    )
-    fields.update(overrides)
-    return SampleReport(**fields)  # type: ignore[arg-type]
+    return podkit.make_sample(**{**LAYOUT_SAMPLE, **overrides})
 
 
 def make_info() -> InfoReport:
-    return InfoReport(
+    return podkit.make_info(
         fw_version=(0, 1, 2),
         hardware=Hardware.RP2040,
-        serial="E6613852834A2B2F",
         body_location=BodyLocation.HEAD,
-        imu_who_am_i=0xE9,
-        report_rate_hz=200,
-        fusion_rate_hz=400,
         measured_imu_rate_mhz=399_987,
         uptime_ms=123_456,
         usb_dropped_count=7,
@@ -66,11 +65,6 @@ def make_info() -> InfoReport:
         gyro_bias_rps=(0.0009765625, -0.001953125, 0.0),
         temperature_c=31.5,
     )
-
-
-def reseal(data: bytes | bytearray) -> bytes:
-    body = bytes(data[:62])
-    return body + struct.pack("<H", crc16(body))
 
 
 def test_crc16_check_value() -> None:

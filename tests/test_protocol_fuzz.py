@@ -6,6 +6,8 @@ import math
 import random
 import struct
 
+from podkit import reseal
+
 from edge.pods.protocol import (
     REASONS,
     BodyLocation,
@@ -18,7 +20,6 @@ from edge.pods.protocol import (
     ReportCounters,
     SampleFlags,
     SampleReport,
-    crc16,
     decode_report,
 )
 
@@ -80,10 +81,6 @@ def _valid_reports(rng: random.Random) -> list[bytes]:
     return pool
 
 
-def _sealed(body: bytes) -> bytes:
-    return body[:62] + struct.pack("<H", crc16(body[:62]))
-
-
 def _mutate(rng: random.Random, pool: list[bytes]) -> bytes:
     base = bytearray(rng.choice(pool))
     kind = rng.randrange(10)
@@ -101,18 +98,18 @@ def _mutate(rng: random.Random, pool: list[bytes]) -> bytes:
         return rng.randbytes(rng.choice((64, 64, rng.randrange(0, 200))))
     if kind == 5:  # garbage with a valid CRC and a plausible id: exercises every field check
         garbage = bytes([rng.randrange(0, 6)]) + rng.randbytes(61)
-        return _sealed(garbage + b"\0\0")
+        return reseal(garbage + b"\0\0")
     if kind == 6:  # one byte set to a random value, re-sealed: bad enums, versions, ids
         base[rng.randrange(62)] = rng.randrange(256)
-        return _sealed(bytes(base))
+        return reseal(bytes(base))
     if kind == 7:  # one f32 slot replaced by a nasty value, re-sealed
         offset = rng.randrange(16, 60, 4)
         struct.pack_into("<f", base, offset, rng.choice(_NASTY_F32))
-        return _sealed(bytes(base))
+        return reseal(bytes(base))
     if kind == 8:  # bit flips, re-sealed so the CRC no longer protects the fields
         for _ in range(rng.randint(1, 4)):
             base[rng.randrange(62)] ^= 1 << rng.randrange(8)
-        return _sealed(bytes(base))
+        return reseal(bytes(base))
     # a good report with a wrong CRC byte only
     base[62 + rng.randrange(2)] ^= 1 + rng.randrange(255)
     return bytes(base)

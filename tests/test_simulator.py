@@ -1,7 +1,8 @@
 """The pod simulator launcher (`edge.pods.simulator`) against the real `pod-sim` binary and transports.
 
-Skipped only while the simulator is not built (`cd firmware && cargo build --release -p pod-sim`); .ci/run
-builds it before the Python tests. The missing-binary error is tested without it.
+Needs the simulator built (`cd firmware && cargo build --release -p pod-sim`, which .ci/run does before the
+Python tests); without it these tests fail with SimulatorError saying so. The missing-binary error itself
+is tested with SIPOSE_POD_SIM pointing nowhere.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from pathlib import Path
 
 import pytest
 
-from edge.paths import pod_sim_binary
 from edge.pods.client import PodClient
 from edge.pods.errors import PodDisconnected, PodError, ProtocolError
 from edge.pods.protocol import BodyLocation, Hardware, SampleReport, decode_report
@@ -25,8 +25,6 @@ from edge.pods.simulator import (
     start_sim_pods,
 )
 from edge.pods.transport import PodTransport, open_pod
-
-needs_binary = pytest.mark.skipif(pod_sim_binary() is None, reason="pod-sim is not built")
 
 
 def read_samples(transport: PodTransport, duration_s: float) -> list[SampleReport | None]:
@@ -71,7 +69,6 @@ def test_default_serials_are_distinct_and_deterministic() -> None:
     assert [default_serial(i) for i in range(12)] == serials
 
 
-@needs_binary
 def test_six_pods_report_their_serials_and_the_six_body_sites() -> None:
     pods = start_sim_pods(6)
     try:
@@ -91,7 +88,6 @@ def test_six_pods_report_their_serials_and_the_six_body_sites() -> None:
     assert not any(pod.is_running() for pod in pods)
 
 
-@needs_binary
 def test_kill_then_restart_comes_back_on_the_same_port_with_the_same_serial(tmp_path: Path) -> None:
     truth = tmp_path / "truth.csv"
     with SimPod("53500000000000AA", "head", truth_log=truth) as pod:
@@ -122,7 +118,6 @@ def test_kill_then_restart_comes_back_on_the_same_port_with_the_same_serial(tmp_
     assert seqs.count(0) == 2
 
 
-@needs_binary
 def test_faults_reach_the_simulator(tmp_path: Path) -> None:
     (pod,) = start_sim_pods(1, truth_log_dir=tmp_path, drop_prob=0.2, corrupt_prob=0.1, seed=4)
     try:
@@ -149,7 +144,6 @@ def test_faults_reach_the_simulator(tmp_path: Path) -> None:
     assert all(by_seq[s.seq] == s.t_pod_us for s in good)
 
 
-@needs_binary
 def test_a_bad_flag_surfaces_the_simulators_own_message(tmp_path: Path) -> None:
     with pytest.raises(SimulatorError, match="raw sample file"):
         SimPod(motion=tmp_path).start()  # a folder, not a CSV: pod-sim refuses and says why

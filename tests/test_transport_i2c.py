@@ -13,9 +13,11 @@ import time
 import numpy as np
 import pytest
 from fake_icm45686 import ConstantRotation, FakeIcm45686Bus
+from podkit import read_samples, reseal
 
 from edge.pods import icm45686
 from edge.pods.errors import PodDisconnected, PodError, ProtocolError
+from edge.pods.fusion_eval import quat_conj, quat_mul
 from edge.pods.protocol import (
     BodyLocation,
     Command,
@@ -39,18 +41,6 @@ from edge.pods.transport_i2c import I2cPodSettings, I2cPodTransport, open_i2c_po
 URL = "i2c://1/0x68"
 # A pod lying tilted by 30 deg about x, still.
 TILTED = (math.cos(math.radians(15)), math.sin(math.radians(15)), 0.0, 0.0)
-
-
-def collect(transport: I2cPodTransport, seconds: float) -> list[SampleReport]:
-    reports: list[SampleReport] = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        data = transport.read_report(0.2)
-        if data is not None:
-            report = decode_report(data)
-            assert isinstance(report, SampleReport)
-            reports.append(report)
-    return reports
 
 
 def info(transport: I2cPodTransport) -> InfoReport:
@@ -204,7 +194,7 @@ def test_samples_follow_the_fake_motion(opened):
         acc_noise_mps2=0.02,
     )
     transport = opened(fake)
-    reports = collect(transport, 3.0)
+    reports = read_samples(transport, 3.0)
     assert len(reports) > 200
     seqs = [r.seq for r in reports]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
@@ -234,25 +224,16 @@ def test_samples_follow_the_fake_motion(opened):
 
 def _quat_rel(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """qa^-1 (x) qb."""
-    aw, ax, ay, az = qa[0], -qa[1], -qa[2], -qa[3]
-    bw, bx, by, bz = qb
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    return quat_mul(quat_conj(qa), qb)
 
 
 def test_i2c_fault_is_counted_and_recovered(opened):
     fake = FakeIcm45686Bus(motion=ConstantRotation(quat0_world_from_sensor=TILTED))
     transport = opened(fake)
-    before = collect(transport, 0.5)
+    before = read_samples(transport, 0.5)
     assert before and info(transport).i2c_error_count == 0
     fake.fail_next(3)
-    after = collect(transport, 1.0)
+    after = read_samples(transport, 1.0)
     pod_info = info(transport)
     assert pod_info.i2c_error_count >= 1
     assert pod_info.imu_reinit_count >= 1
@@ -269,9 +250,9 @@ def test_i2c_fault_is_counted_and_recovered(opened):
 def test_brown_out_is_noticed_and_reinitialised(opened):
     fake = FakeIcm45686Bus(motion=ConstantRotation(quat0_world_from_sensor=TILTED))
     transport = opened(fake)
-    collect(transport, 0.3)
+    read_samples(transport, 0.3)
     fake.brown_out()  # no bus error at all: the chip just stops producing data
-    after = collect(transport, 1.0)
+    after = read_samples(transport, 1.0)
     pod_info = info(transport)
     assert pod_info.imu_reinit_count >= 1
     assert pod_info.i2c_error_count == 0
@@ -282,14 +263,14 @@ def test_brown_out_is_noticed_and_reinitialised(opened):
 def test_long_outage_then_gone(opened):
     fake = FakeIcm45686Bus()
     transport = opened(fake, gone_after_s=0.5)
-    collect(transport, 0.2)
+    read_samples(transport, 0.2)
     fake.fail_for(0.3)  # shorter than gone_after_s: recovered
-    collect(transport, 0.8)
+    read_samples(transport, 0.8)
     pod_info = info(transport)
     assert pod_info.i2c_error_count >= 2 and pod_info.imu_reinit_count >= 1
     fake.fail_for(60.0)
     with pytest.raises(PodDisconnected):
-        collect(transport, 3.0)
+        read_samples(transport, 3.0)
 
 
 def test_commands(opened):
@@ -305,8 +286,8 @@ def test_commands(opened):
 
     assert command(transport, Command.SET_RATE, args_set_rate(50), 3).status == CommandStatus.OK
     assert command(transport, Command.SET_RATE, args_set_rate(60), 4).status == CommandStatus.BAD_ARGUMENT
-    collect(transport, 0.1)  # reports made before the change
-    reports = collect(transport, 0.6)
+    read_samples(transport, 0.1)  # reports made before the change
+    reports = read_samples(transport, 0.6)
     assert all(r.body_location == BodyLocation.HEAD for r in reports)
     assert np.median(np.diff([r.t_pod_us for r in reports])) == pytest.approx(20000, rel=0.05)
     assert info(transport).report_rate_hz == 50
@@ -316,18 +297,18 @@ def test_commands(opened):
     assert result.status == CommandStatus.OK
     pod_us = result.payload_u64()
     assert abs(pod_us - (host_us - transport.boot_monotonic_ns // 1000)) < 1_000_000
-    assert collect(transport, 0.2)[-1].flags & SampleFlags.TIME_SYNCED
+    assert read_samples(transport, 0.2)[-1].flags & SampleFlags.TIME_SYNCED
 
     for unsupported in (Command.IDENTIFY, Command.SAVE_CALIBRATION, Command.REBOOT_BOOTLOADER):
         assert command(transport, unsupported, b"", 6).status == CommandStatus.UNKNOWN_COMMAND
     raw = bytearray(CommandReport(Command.SET_RATE, 7, args_set_rate(100)).encode())
-    raw[1] = 0xEE  # no such command; the CRC is fixed up below so only the command is wrong
-    raw[62:64] = struct.pack("<H", __import__("binascii").crc_hqx(bytes(raw[:62]), 0xFFFF))
-    transport.set_feature(bytes(raw))
+    raw[1] = 0xEE  # no such command; resealed so only the command is wrong
+    transport.set_feature(reseal(raw))
     result = decode_report(transport.get_feature(ReportId.COMMAND_RESULT))
     assert (result.command, result.token, result.status) == (0xEE, 7, CommandStatus.UNKNOWN_COMMAND)
-    raw[10] ^= 0xFF  # now the CRC is wrong
-    transport.set_feature(bytes(raw))
+    bad_crc = bytearray(reseal(raw))
+    bad_crc[10] ^= 0xFF  # now the CRC is wrong
+    transport.set_feature(bytes(bad_crc))
     result = decode_report(transport.get_feature(ReportId.COMMAND_RESULT))
     assert result.status == CommandStatus.BAD_CRC
     with pytest.raises(ProtocolError):
@@ -349,7 +330,7 @@ def test_calibrate_gyro(opened):
         command(transport, Command.CALIBRATE_GYRO, args_duration(100), 10).status
         == CommandStatus.BAD_ARGUMENT
     )
-    reports = collect(transport, 0.3)
+    reports = read_samples(transport, 0.3)
     assert all(r.flags & SampleFlags.GYRO_CALIBRATED for r in reports)
     # Bias removed, to within one LSB at +-4000 dps (0.122 deg/s = 2.1e-3 rad/s).
     assert np.abs(np.mean([r.gyr_sensor_rps for r in reports], axis=0)).max() < 2.1e-3
@@ -364,9 +345,9 @@ def test_calibrate_gyro(opened):
 def test_reports_not_read_are_dropped_and_counted(opened):
     fake = FakeIcm45686Bus()
     transport = opened(fake, queue_reports=16)
-    collect(transport, 0.2)
+    read_samples(transport, 0.2)
     time.sleep(0.5)  # the reader stalls: 100 reports made, 16 fit in the queue
-    reports = collect(transport, 0.3)
+    reports = read_samples(transport, 0.3)
     pod_info = info(transport)
     assert pod_info.usb_dropped_count > 0
     flagged = [r for r in reports if r.flags & SampleFlags.SAMPLES_DROPPED]
@@ -379,10 +360,10 @@ def test_reports_not_read_are_dropped_and_counted(opened):
 def test_stalled_host_overflows_the_fifo_and_recovers(opened):
     fake = FakeIcm45686Bus(motion=ConstantRotation(quat0_world_from_sensor=TILTED))
     transport = opened(fake)
-    collect(transport, 0.3)
+    read_samples(transport, 0.3)
     with transport._lock:  # the host stalls (a long GC pause, a busy core): nobody reads the FIFO
         time.sleep(0.5)
-    after = collect(transport, 0.5)
+    after = read_samples(transport, 0.5)
     pod_info = info(transport)
     assert pod_info.fifo_overflow_count >= 1
     assert pod_info.i2c_error_count == 0 and pod_info.imu_reinit_count == 0

@@ -1,180 +1,28 @@
 """The serial transport (`sim://` over TCP, `serial://` over a pty) and PodClient, against a minimal pod peer.
 
-The peer is a faithful stand-in for the hardware we lack: it speaks the serial framing of PROTOCOL.md on a
-real socket or pseudo-terminal, streams SAMPLE reports at 200 Hz, answers GET_FEATURE for INFO and
-COMMAND_RESULT, and handles commands the way the pod documents them (PENDING while calibrating, BAD_ARGUMENT,
-UNKNOWN_COMMAND). The pod-sim binary test lives in test_transport_sim.py.
+The peer (`podkit.PodPeer`) is a faithful stand-in for the hardware we lack: it speaks the serial framing
+of PROTOCOL.md on a real socket or pseudo-terminal and answers commands the way the pod documents them.
+The pod-sim binary test lives in test_transport_sim.py.
 """
 
 from __future__ import annotations
 
 import os
-import select
 import socket
-import struct
 import threading
 import time
 from collections.abc import Iterator
 
 import pytest
+from podkit import PEER_GYRO_BIAS_RPS as GYRO_BIAS_RPS
+from podkit import PEER_SERIAL as SERIAL
+from podkit import PodPeer, read_samples
 
 from edge.pods.client import PodClient
 from edge.pods.errors import CommandFailed, PodDisconnected, PodError, PodTimeout
-from edge.pods.framing import Channel, FrameDecoder, encode_frame
-from edge.pods.protocol import (
-    BodyLocation,
-    CalibFlags,
-    Command,
-    CommandReport,
-    CommandResultReport,
-    CommandStatus,
-    Hardware,
-    InfoReport,
-    LedCode,
-    ReportId,
-    SampleFlags,
-    SampleReport,
-    args_set_rate,
-    decode_report,
-)
+from edge.pods.protocol import BodyLocation, Command, CommandReport, Hardware, ReportId, args_set_rate
 from edge.pods.transport import open_pod
 from edge.pods.transport_serial import SerialPodTransport
-
-SERIAL = "E6613852834A2B2F"
-GYRO_BIAS_RPS = (0.001, -0.002, 0.0005)
-
-
-class PodPeer:
-    """The pod end of a byte stream (any fd: socket or pty master), run on its own thread."""
-
-    def __init__(self, fd: int, rate_hz: int = 200, answer_features: bool = True) -> None:
-        self.fd = fd
-        self.period_s = 1.0 / rate_hz
-        self.answer_features = answer_features
-        self.garbage_every = 0  # inject a broken frame after every Nth sample
-        self.calibration_polls = 3  # COMMAND_RESULT reads answered PENDING before a calibration ends
-        self.seq = 0
-        self.location = BodyLocation.UNASSIGNED
-        self.report_rate_hz = rate_hz
-        self.result = CommandResultReport(0, 0, CommandStatus.NO_COMMAND, 0)
-        self._pending_polls = 0
-        self._decoder = FrameDecoder()
-        self._stop = threading.Event()
-        self._t0_ns = time.monotonic_ns()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def now_us(self) -> int:
-        return (time.monotonic_ns() - self._t0_ns) // 1000
-
-    def stop(self) -> None:
-        self._stop.set()
-        self.thread.join(timeout=5)
-
-    def _run(self) -> None:
-        next_sample_s = time.monotonic()
-        while not self._stop.is_set():
-            timeout_s = max(0.0, next_sample_s - time.monotonic())
-            readable, _, _ = select.select([self.fd], [], [], timeout_s)
-            try:
-                if readable:
-                    data = os.read(self.fd, 4096)
-                    if not data:
-                        return
-                    for channel, body in self._decoder.feed(data):
-                        self._on_frame(channel, body)
-                if time.monotonic() >= next_sample_s:
-                    next_sample_s += self.period_s
-                    self._send_sample()
-            except OSError:
-                return  # the host end went away
-
-    def _send_sample(self) -> None:
-        sample = SampleReport(
-            seq=self.seq,
-            t_pod_us=self.now_us(),
-            flags=SampleFlags.AT_REST,
-            quat_world_from_sensor=(1.0, 0.0, 0.0, 0.0),
-            acc_world_mps2=(0.0, 0.0, 0.01),
-            gyr_sensor_rps=(0.0, 0.0, 0.0),
-            temperature_c=31.25,
-            dropped_count=0,
-            body_location=self.location,
-        )
-        self.seq += 1
-        frame = encode_frame(Channel.INPUT, sample.encode())
-        if self.garbage_every and self.seq % self.garbage_every == 0:
-            frame += b"\x05\x01\x02\x00"  # a COBS frame of the wrong length
-        os.write(self.fd, frame)
-
-    def _on_frame(self, channel: Channel, body: bytes) -> None:
-        if channel == Channel.GET_FEATURE:
-            answer = self._feature(body[0])
-            if answer is not None and self.answer_features:
-                os.write(self.fd, encode_frame(Channel.FEATURE, answer))
-        elif channel == Channel.SET_FEATURE:
-            self._on_command(body)
-
-    def _feature(self, report_id: int) -> bytes | None:
-        if report_id == ReportId.INFO:
-            return InfoReport(
-                fw_version=(0, 1, 0),
-                hardware=Hardware.SIMULATOR,
-                serial=SERIAL,
-                body_location=self.location,
-                imu_who_am_i=0xE9,
-                report_rate_hz=self.report_rate_hz,
-                fusion_rate_hz=400,
-                measured_imu_rate_mhz=400_000,
-                uptime_ms=self.now_us() // 1000,
-                usb_dropped_count=0,
-                i2c_error_count=0,
-                imu_reinit_count=0,
-                fifo_overflow_count=0,
-                calib_flags=CalibFlags(0),
-                status=LedCode.OK,
-                gyro_bias_rps=GYRO_BIAS_RPS,
-                temperature_c=31.25,
-            ).encode()
-        if report_id == ReportId.COMMAND_RESULT:
-            result = self.result
-            if self._pending_polls > 0:
-                self._pending_polls -= 1
-                result = CommandResultReport(
-                    result.command, result.token, CommandStatus.PENDING, self.now_us()
-                )
-            return result.encode()
-        return None  # like a USB device stalling an unknown GET_REPORT: no answer
-
-    def _on_command(self, body: bytes) -> None:
-        raw_command, token = body[1], body[2]
-        now_us = self.now_us()
-        try:
-            command = CommandReport.decode(body)
-        except PodError:
-            self.result = CommandResultReport(raw_command, token, CommandStatus.UNKNOWN_COMMAND, now_us)
-            return
-        status = CommandStatus.OK
-        payload = b""
-        args = command.args
-        if command.command == Command.SET_BODY_LOCATION:
-            if args[0] in BodyLocation._value2member_map_:
-                self.location = BodyLocation(args[0])
-            else:
-                status = CommandStatus.BAD_ARGUMENT
-        elif command.command == Command.SET_RATE:
-            (rate_hz,) = struct.unpack_from("<H", args)
-            if rate_hz in (25, 50, 100, 200):
-                self.report_rate_hz = rate_hz
-            else:
-                status = CommandStatus.BAD_ARGUMENT
-        elif command.command == Command.CALIBRATE_GYRO:
-            payload = struct.pack("<3f", *GYRO_BIAS_RPS)
-            self._pending_polls = self.calibration_polls
-        elif command.command == Command.TIME_SYNC:
-            payload = struct.pack("<Q", now_us)
-        self.result = CommandResultReport(command.command, token, status, now_us, payload)
-
 
 TcpPod = tuple[str, PodPeer, socket.socket, SerialPodTransport]
 
@@ -209,18 +57,6 @@ def tcp_pod() -> Iterator[TcpPod]:
         peer.stop()
         conn.close()
         server.close()
-
-
-def read_samples(transport: SerialPodTransport, duration_s: float) -> list[SampleReport]:
-    samples = []
-    deadline = time.monotonic() + duration_s
-    while time.monotonic() < deadline:
-        data = transport.read_report(0.2)
-        if data is not None:
-            report = decode_report(data)
-            assert isinstance(report, SampleReport)
-            samples.append(report)
-    return samples
 
 
 def test_samples_stream_in_order(tcp_pod: TcpPod) -> None:

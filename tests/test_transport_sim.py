@@ -1,7 +1,7 @@
 """The serial transport and PodClient against the real pod simulator binary (`pod-sim`, built from pod-core).
 
-Skipped only while the simulator is not built (`cd firmware && cargo build --release -p pod-sim`); .ci/run
-builds it before the Python tests.
+Needs the simulator built (`cd firmware && cargo build --release -p pod-sim`, which .ci/run does before the
+Python tests); without it the tests fail and say so.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import time
 from collections.abc import Iterator
 
 import pytest
+from podkit import pod_sim_binary_or_fail
 
-from edge.paths import pod_sim_binary
 from edge.pods.client import PodClient
 from edge.pods.errors import CommandFailed, PodDisconnected
 from edge.pods.protocol import (
@@ -31,12 +31,9 @@ from edge.pods.transport_serial import SerialPodTransport
 SIM_SERIAL = "5350000000000ABC"
 REPORT_RATE_HZ = 200
 
-pytestmark = pytest.mark.skipif(pod_sim_binary() is None, reason="pod-sim is not built")
-
 
 def start_sim(*extra: str) -> tuple[subprocess.Popen[str], str]:
-    binary = pod_sim_binary()
-    assert binary is not None
+    binary = pod_sim_binary_or_fail()
     proc = subprocess.Popen(
         [str(binary), "--port", "0", "--serial", SIM_SERIAL, "--location", "pelvis", "--seed", "7", *extra],
         stdout=subprocess.PIPE,

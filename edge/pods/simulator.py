@@ -285,3 +285,14 @@ def start_sim_pods(n: int, truth_log_dir: Path | str | None = None, **options: o
             pod.stop()
         raise
     return pods
+
+
+def read_truth_log(path: Path | str) -> dict[int, int]:
+    """seq -> t_host_ns (CLOCK_MONOTONIC when the simulated IMU took the sample) from a `--truth-log` file.
+
+    A restarted pod appends to its log with seq starting over; read such a log per boot, not whole.
+    """
+    import numpy as np
+
+    rows = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
+    return {int(seq): int(t_host_ns) for seq, _t_pod_us, t_host_ns in rows}

@@ -69,8 +69,8 @@ pub struct RawSample {
 pub enum Action {
     /// Nothing.
     None,
-    /// Write this record to the calibration flash sector (then call
-    /// [`Pod::note_save_failed`] if that fails).
+    /// Write this record to the calibration flash sector, then report the outcome with
+    /// [`Pod::note_save_done`]: the COMMAND_RESULT stays PENDING until then.
     SaveCalibration(calib::CalibRecord),
     /// Reset into the ROM USB bootloader (after the COMMAND_RESULT has been read, if possible).
     RebootToBootloader,
@@ -118,6 +118,8 @@ pub struct Pod {
     host_connected: bool,
 
     calibration: Option<(CalibAverager, u8)>,
+    // The token of the SAVE_CALIBRATION whose flash write has not been reported yet.
+    save_in_flight: Option<u8>,
     last_result: Option<CommandResultReport>,
 }
 
@@ -160,6 +162,7 @@ impl Pod {
             rebooting: false,
             host_connected: true,
             calibration: None,
+            save_in_flight: None,
             last_result: None,
         }
     }
@@ -379,11 +382,21 @@ impl Pod {
         self.imu_who_am_i = v;
     }
 
-    /// Writing the record of a SaveCalibration action failed: the result becomes FLASH_ERROR.
-    pub fn note_save_failed(&mut self) {
+    /// The flash write a SaveCalibration action asked for has finished (`ok`) or failed: the
+    /// save's COMMAND_RESULT turns from PENDING into OK or FLASH_ERROR. A result another command
+    /// has replaced meanwhile is left alone; either way a new SAVE_CALIBRATION is accepted again.
+    pub fn note_save_done(&mut self, ok: bool) {
+        let Some(token) = self.save_in_flight.take() else {
+            return;
+        };
         if let Some(r) = self.last_result.as_mut() {
-            if r.command == Command::SaveCalibration as u8 {
-                r.status = CommandStatus::FlashError;
+            let is_this_save = r.command == Command::SaveCalibration as u8 && r.token == token;
+            if is_this_save && r.status == CommandStatus::Pending {
+                r.status = if ok {
+                    CommandStatus::Ok
+                } else {
+                    CommandStatus::FlashError
+                };
             }
         }
     }
@@ -469,11 +482,18 @@ impl Pod {
                     Some((CalibAverager::start(kind, start_us, duration_ms), cmd.token));
                 (S::Pending, Action::None, none)
             }
-            Command::SaveCalibration => (
-                S::Ok,
-                Action::SaveCalibration(self.calibration_record()),
-                none,
-            ),
+            // One write at a time, so the outcome reported is the outcome of this command's record.
+            Command::SaveCalibration if self.save_in_flight.is_some() => {
+                (S::Busy, Action::None, none)
+            }
+            Command::SaveCalibration => {
+                self.save_in_flight = Some(cmd.token);
+                (
+                    S::Pending,
+                    Action::SaveCalibration(self.calibration_record()),
+                    none,
+                )
+            }
             Command::TimeSync => {
                 self.time_synced = true;
                 (S::Ok, Action::None, CommandOutput::U64(now_us))

@@ -9,7 +9,7 @@ use embassy_rp::flash::ERASE_SIZE;
 use pod_core::calib::{CalibRecord, CALIB_RECORD_LEN};
 
 use crate::chip::{PodFlash, FLASH_SIZE_BYTES};
-use crate::shared::SAVE_REQUESTS;
+use crate::shared::{self, SAVE_REQUESTS};
 
 /// Offset of the calibration sector from the start of flash (0x101FF000 in the address map).
 pub const CALIB_SECTOR_OFFSET: u32 = (FLASH_SIZE_BYTES - ERASE_SIZE) as u32;
@@ -50,20 +50,21 @@ pub fn write_record(flash: &mut PodFlash, record: &CalibRecord) -> Result<(), St
     }
 }
 
-/// Write every record SAVE_CALIBRATION asks for.
+/// Write every record SAVE_CALIBRATION asks for, then tell the pod how it went.
+///
+/// The command's COMMAND_RESULT reads PENDING until `note_save_done`, so the host learns whether
+/// the record really reached flash (OK) or not (FLASH_ERROR). The pod accepts one save at a time,
+/// so each record received here is the one the current result stands for.
 ///
 /// The erase stalls the chip for tens of milliseconds (code runs from flash); the IMU FIFO holds
 /// the samples meanwhile, and USB NAKs the host until we are back, so nothing is lost but time.
 #[embassy_executor::task]
 pub async fn flash_task(mut flash: PodFlash) -> ! {
     loop {
-        let mut record = SAVE_REQUESTS.receive().await;
-        // Only the newest of several queued requests matters.
-        while let Ok(newer) = SAVE_REQUESTS.try_receive() {
-            record = newer;
-        }
+        let record = SAVE_REQUESTS.receive().await;
         // A failed write leaves the old record (or a rejected sector) in place; the host sees
-        // the old values in INFO after a reboot and can save again.
-        let _ = write_record(&mut flash, &record);
+        // FLASH_ERROR and can save again.
+        let ok = write_record(&mut flash, &record).is_ok();
+        shared::with_pod(|pod| pod.note_save_done(ok));
     }
 }

@@ -25,8 +25,9 @@ pub const REPORT_QUEUE_DEPTH: usize = 8;
 /// SAMPLE reports from the IMU task to the HID writer task.
 pub static REPORTS: Channel<CriticalSectionRawMutex, Report, REPORT_QUEUE_DEPTH> = Channel::new();
 
-/// Calibration records to write to flash (SAVE_CALIBRATION), newest wins when two arrive at once.
-pub static SAVE_REQUESTS: Channel<CriticalSectionRawMutex, CalibRecord, 2> = Channel::new();
+/// The calibration record to write to flash (SAVE_CALIBRATION). One slot: the pod answers BUSY to
+/// a save while the previous write has not been reported with `Pod::note_save_done`.
+pub static SAVE_REQUESTS: Channel<CriticalSectionRawMutex, CalibRecord, 1> = Channel::new();
 
 /// Set by the USB request handler when the host asked for the ROM bootloader.
 pub static REBOOT_REQUEST: Signal<CriticalSectionRawMutex, ()> = Signal::new();

@@ -90,8 +90,11 @@ impl RequestHandler for PodRequestHandler {
         match shared::with_pod(|pod| pod.handle_command(&report, now_us)) {
             Action::None | Action::Identify { .. } => {}
             Action::SaveCalibration(record) => {
-                // A full queue means a write is pending; the newest record then waits for the next save.
-                let _ = SAVE_REQUESTS.try_send(record);
+                // The pod refuses a second save while one is in flight (BUSY), so the one-slot queue
+                // is free here; should it not be, the save fails visibly instead of staying PENDING.
+                if SAVE_REQUESTS.try_send(record).is_err() {
+                    shared::with_pod(|pod| pod.note_save_done(false));
+                }
             }
             // Reset only after this control transfer's status stage, so the host sees the command land.
             Action::RebootToBootloader => REBOOT_REQUEST.signal(()),

@@ -101,9 +101,8 @@ impl Session {
                     HostRequest::SetFeature(report) => match pod.handle_command(&report, now_us) {
                         Action::None | Action::Identify { .. } => {}
                         Action::SaveCalibration(record) => {
-                            if !self.save(&record) {
-                                pod.note_save_failed();
-                            }
+                            let ok = self.save(&record);
+                            pod.note_save_done(ok);
                         }
                         // Like the firmware, leave the host a moment to read the COMMAND_RESULT.
                         Action::RebootToBootloader => reboot_at_ns = Some(now_ns + REBOOT_GRACE_NS),

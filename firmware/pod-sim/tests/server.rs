@@ -190,7 +190,7 @@ fn saved_calibration_survives_a_restart_through_the_flash_file() {
         host.command(6, 8, &[]); // SAVE_CALIBRATION
         let result = wait_for(std::time::Duration::from_secs(5), || {
             let r = host.get_feature(0x04);
-            (r[2] == 8).then_some(r)
+            (r[2] == 8 && r[3] != 1).then_some(r) // token 8, no longer PENDING
         })
         .expect("COMMAND_RESULT of the save");
         assert_eq!((result[1], result[3]), (6, 0), "SAVE_CALIBRATION ok");

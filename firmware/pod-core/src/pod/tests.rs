@@ -147,8 +147,37 @@ fn gyro_calibration_runs_pending_then_applies_the_bias() {
         panic!("{action:?}")
     };
     assert!(rec.gyro_bias_valid() && rec.gyro_bias_rps == bias);
-    pod.note_save_failed();
-    assert_eq!(result(&mut pod, t).status, CommandStatus::FlashError);
+}
+
+#[test]
+fn save_calibration_is_pending_until_the_flash_write_is_reported() {
+    let mut pod = Pod::new(PodSettings::default(), None);
+    let save = |token| CommandReport::new(Command::SaveCalibration, token).encode();
+    let action = pod.handle_command(&save(10), 0);
+    assert!(matches!(action, Action::SaveCalibration(_)), "{action:?}");
+    assert_eq!(result(&mut pod, 0).status, CommandStatus::Pending);
+    // A second save while the first is being written is refused, and asks for no write.
+    assert_eq!(pod.handle_command(&save(11), 0), Action::None);
+    assert_eq!(
+        (result(&mut pod, 0).token, result(&mut pod, 0).status),
+        (11, CommandStatus::Busy)
+    );
+    // The first write's outcome no longer belongs to the newest result, which stays as it is.
+    pod.note_save_done(true);
+    assert_eq!(result(&mut pod, 0).status, CommandStatus::Busy);
+
+    pod.handle_command(&save(12), 0);
+    pod.note_save_done(true);
+    let r = result(&mut pod, 0);
+    assert_eq!((r.token, r.status), (12, CommandStatus::Ok));
+    // A late or repeated report changes nothing.
+    pod.note_save_done(false);
+    assert_eq!(result(&mut pod, 0).status, CommandStatus::Ok);
+
+    pod.handle_command(&save(13), 0);
+    pod.note_save_done(false);
+    let r = result(&mut pod, 0);
+    assert_eq!((r.token, r.status), (13, CommandStatus::FlashError));
 }
 
 #[test]
