@@ -93,7 +93,7 @@ def run_demo(out_dir: Path, seconds: float) -> dict:
 
     write_ticks_csv(out_dir / "imu_60hz.csv", ticks)
     pods = []
-    for sim, ppm in zip(sims, CLOCK_PPM):
+    for sim, ppm in zip(sims, CLOCK_PPM, strict=True):
         s = stats[sim.serial]
         errors_ms = None
         if sim is not unplugged:  # its truth log restarts its seq after the re-plug
@@ -169,13 +169,14 @@ def write_ticks_csv(path: Path, ticks: list[dict]) -> None:
     locations = [loc.name.lower() for loc in list(BodyLocation)[1:]]
     header = ["t_s"]
     for name in locations:
-        header += [f"{name}_valid", *(f"{name}_q{c}" for c in "wxyz"), *(f"{name}_acc_{c}_mps2" for c in "xyz")]
+        header += [f"{name}_valid", *(f"{name}_q{c}" for c in "wxyz")]
+        header += [f"{name}_acc_{c}_mps2" for c in "xyz"]
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(header)
         for tick in ticks:
             row = [f"{tick['t_s']:.6f}"]
-            for ok, quat, acc in zip(tick["valid"], tick["quat"], tick["acc"]):
+            for ok, quat, acc in zip(tick["valid"], tick["quat"], tick["acc"], strict=True):
                 row += [int(ok), *(f"{v:.6f}" for v in quat), *(f"{v:.4f}" for v in acc)]
             writer.writerow(row)
 
