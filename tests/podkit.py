@@ -24,6 +24,7 @@ import pytest
 from edge.pods.errors import PodError
 from edge.pods.framing import Channel, FrameDecoder, encode_frame
 from edge.pods.protocol import (
+    REPORT_RATES_HZ,
     REPORT_SIZE,
     BodyLocation,
     CalibFlags,
@@ -243,7 +244,7 @@ class PodPeer:
                 status = CommandStatus.BAD_ARGUMENT
         elif command.command == Command.SET_RATE:
             (rate_hz,) = struct.unpack_from("<H", args)
-            if rate_hz in (25, 50, 100, 200):
+            if rate_hz in REPORT_RATES_HZ:
                 self.info = dataclasses.replace(self.info, report_rate_hz=rate_hz)
             else:
                 status = CommandStatus.BAD_ARGUMENT

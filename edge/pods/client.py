@@ -12,6 +12,7 @@ import time
 
 from edge.pods.errors import CommandFailed, PodDisconnected, PodTimeout, ProtocolError
 from edge.pods.protocol import (
+    REPORT_RATES_HZ,
     BodyLocation,
     Command,
     CommandReport,
@@ -32,7 +33,6 @@ COMMAND_TIMEOUT_S = 2.0
 RESULT_POLL_INTERVAL_S = 0.01
 # A calibration holds the pod still for its duration; allow that plus the usual command time.
 CALIBRATION_MARGIN_S = 2.0
-REPORT_RATES_HZ = (25, 50, 100, 200)
 
 
 class PodClient:

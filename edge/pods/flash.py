@@ -24,6 +24,7 @@ from edge.pods.client import PodClient
 from edge.pods.errors import PodError
 from edge.pods.protocol import Hardware, InfoReport
 from edge.pods.transport import enumerate_pods, open_pod
+from edge.uf2 import FAMILY_IDS, Uf2Error, read_uf2
 
 BOOTLOADER_INFO_FILE = "INFO_UF2.TXT"
 DEFAULT_MOUNT_PATTERNS = (
@@ -34,8 +35,8 @@ DEFAULT_MOUNT_PATTERNS = (
     "/run/media/*/*",
     "/media/*/*",
 )
-FAMILY_RP2040 = 0xE48BFF56
-FAMILY_RP2350_ARM_S = 0xE48BFF59
+FAMILY_RP2040 = FAMILY_IDS["rp2040"]
+FAMILY_RP2350_ARM_S = FAMILY_IDS["rp2350"]
 # Which UF2 family ids each pod hardware boots; the simulator pretends to be either board.
 FAMILIES_OF_HARDWARE = {
     Hardware.RP2350: (FAMILY_RP2350_ARM_S,),
@@ -62,8 +63,6 @@ Progress = Callable[[str], None]
 
 def image_version(uf2_path: Path) -> tuple[tuple[int, int, int], int]:
     """(version, family id) of a UF2 image, validated by `edge.uf2`; FlashError when it is not usable."""
-    from edge.uf2 import Uf2Error, read_uf2
-
     try:
         image = read_uf2(uf2_path)
     except (Uf2Error, OSError) as exc:
@@ -130,7 +129,7 @@ def copy_image(uf2_path: Path, drive: Path) -> Path:
         try:
             os.close(fd)
         except OSError:
-            pass
+            pass  # the same vanishing drive as above; the copy's fate is judged the same way
     return target
 
 

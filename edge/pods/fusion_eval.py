@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from edge.errors import SiposeError
-from edge.paths import pod_sim_binary, shared_data_dir
+from edge.paths import shared_data_dir
 from edge.pods.madgwick import DEFAULT_BETA, MadgwickSettings, madgwick_batch
+from edge.pods.simulator import SimulatorError, require_binary
 
 METHOD_POD = "VQF (pod)"
 METHOD_VQF_PY = "VQF (python reference)"
@@ -188,14 +189,11 @@ def write_raw_csv(trial: BroadTrial, path: Path) -> None:
 
 
 def require_pod_sim() -> Path:
-    """The pod-sim binary, or a clear error saying how to build it."""
-    binary = pod_sim_binary()
-    if binary is None or not binary.exists():
-        raise FusionEvalError(
-            "pod-sim binary not found (SIPOSE_POD_SIM, PATH, firmware/target/{release,debug}/pod-sim); "
-            "build it with `cargo build --release -p pod-sim` in firmware/"
-        )
-    return binary
+    """The pod-sim binary, or a FusionEvalError saying how to build it."""
+    try:
+        return require_binary()
+    except SimulatorError as exc:
+        raise FusionEvalError(str(exc)) from None
 
 
 def run_pod_fusion(

@@ -269,9 +269,10 @@ class Icm45686:
         self._write(REG_FIFO_CONFIG0, FIFO_MODE_STOP_ON_FULL | FIFO_DEPTH_2K)
         self._write(REG_FIFO_CONFIG3, FIFO_CONFIG3_ACCEL_GYRO)
         self._write(REG_PWR_MGMT0, PWR_MGMT0_GYRO_ACCEL_LN)
+        gyro_config0 = (GYRO_FS_4000DPS << 4) | odr
         check = self._read(REG_GYRO_CONFIG0)
-        if check != (GYRO_FS_4000DPS << 4) | odr:
-            raise ImuConfigMismatch(f"GYRO_CONFIG0 reads 0x{check:02X} after writing 0x{odr:02X}")
+        if check != gyro_config0:
+            raise ImuConfigMismatch(f"GYRO_CONFIG0 reads 0x{check:02X} after writing 0x{gyro_config0:02X}")
         return who
 
     def config_intact(self) -> bool:

@@ -28,7 +28,7 @@ import numpy as np
 
 from edge.pods.client import PodClient
 from edge.pods.clock import ClockFit, ClockFitSettings
-from edge.pods.errors import PodDisconnected, PodError, PodTimeout, ProtocolError
+from edge.pods.errors import PodError, PodTimeout, ProtocolError
 from edge.pods.locations import PodLocations
 from edge.pods.protocol import BodyLocation, InfoReport, SampleReport, decode_report
 from edge.pods.resample import DEFAULT_MAX_GAP_S, PodSeries, Resampled, resample
@@ -142,7 +142,7 @@ class PodHistory:
 
     seq: np.ndarray  # (N,) int64
     t_pod_us: np.ndarray  # (N,) int64
-    t_host_s: np.ndarray  # (N,) fitted host time of the sample (at the time it was received)
+    t_host_s: np.ndarray  # (N,) host time of the sample, as the clock fit stood when it was received
     t_receive_s: np.ndarray  # (N,) host time the report was read from the link
     series: PodSeries
 
@@ -198,6 +198,22 @@ class _Ring:
         )
 
 
+@dataclass
+class _Counts:
+    """The cumulative counters of one pod, named and documented as in `PodStats`."""
+
+    received: int = 0
+    samples: int = 0
+    missing_samples: int = 0
+    pod_dropped: int = 0
+    late: int = 0
+    duplicates: int = 0
+    reconnects: int = 0
+    reboots: int = 0
+    reboot_missing_samples_est: int = 0
+    outage_s: float = 0.0
+
+
 class _PodState:
     """Everything the manager knows about one pod (by serial); guarded by `lock`."""
 
@@ -209,21 +225,11 @@ class _PodState:
         self.info: InfoReport | None = None
         self.clock = ClockFit(settings.clock)
         self.ring = _Ring(settings.buffer_capacity_samples)
-        self.latest: SampleReport | None = None
-        self.latest_t_host_s = 0.0
-        self.received = 0
-        self.samples = 0
+        self.latest: SampleReport | None = None  # its host time is `ring.last_t_host_s()`
+        self.counts = _Counts()
         self.bad_by_reason: Counter[str] = Counter()
         self.bad_frames_closed = 0  # from links already closed
         self.link: PodTransport | None = None
-        self.missing_samples = 0
-        self.pod_dropped = 0
-        self.late = 0
-        self.duplicates = 0
-        self.reconnects = 0
-        self.reboots = 0
-        self.reboot_missing_samples_est = 0
-        self.outage_s = 0.0
         self.last_seq: int | None = None
         self.last_t_pod_us = 0
         self.last_dropped_count = 0
@@ -233,6 +239,12 @@ class _PodState:
         # Seqs received lately, to tell a duplicate from a late report (deque: bounded, oldest out).
         self.recent_seqs: deque[int] = deque(maxlen=LATE_WINDOW_SAMPLES)
         self.interrupted = False  # the link went away since the last sample
+
+    def last_t_host_s(self) -> float:
+        """Fitted host time of the newest sample; only asked once there is one."""
+        t_host_s = self.ring.last_t_host_s()
+        assert t_host_s is not None, "no sample yet"
+        return t_host_s
 
 
 class PodManager:
@@ -324,56 +336,51 @@ class PodManager:
 
     def location_of(self, serial: str) -> BodyLocation:
         """pods.json wins; otherwise the location the pod itself reports (set by command, saved in flash)."""
-        assigned = self.locations.location_of(serial)
+        with self._pods_lock:
+            state = self._pods.get(serial)
+        if state is None:
+            return self.locations.location_of(serial) or BodyLocation.UNASSIGNED
+        return self._location(state)
+
+    def _location(self, state: _PodState) -> BodyLocation:
+        assigned = self.locations.location_of(state.serial)
         if assigned is not None:
             return assigned
-        state = self._pods.get(serial)
-        if state is not None and state.info is not None:
-            return state.info.body_location
-        return BodyLocation.UNASSIGNED
+        return state.info.body_location if state.info is not None else BodyLocation.UNASSIGNED
 
     def stats(self) -> dict[str, PodStats]:
         """Counters of every pod seen so far, by serial."""
         with self._pods_lock:
             states = list(self._pods.values())
         result = {}
-        now_rate_from = time.monotonic() - self.settings.rate_window_s
         for state in states:
             with state.lock:
-                link_frames = state.link.bad_frame_count if state.link is not None else 0
-                ring = state.ring
-                recent = 0
-                if ring.count:
-                    recent = int(np.count_nonzero(ring.t_receive_s[: ring.count] >= now_rate_from))
-                # A pod seen for less than the window: count over the time it has been seen.
-                seen_s = min(self.settings.rate_window_s, time.monotonic() - state.first_t_receive_s)
-                result[state.serial] = PodStats(
-                    serial=state.serial,
-                    url=state.url,
-                    location=BodyLocation.UNASSIGNED,
-                    connected=state.connected,
-                    info=state.info,
-                    received=state.received,
-                    samples=state.samples,
-                    bad_by_reason=dict(state.bad_by_reason),
-                    bad_frames=state.bad_frames_closed + link_frames,
-                    missing_samples=state.missing_samples,
-                    pod_dropped=state.pod_dropped,
-                    late=state.late,
-                    duplicates=state.duplicates,
-                    reconnects=state.reconnects,
-                    reboots=state.reboots,
-                    reboot_missing_samples_est=state.reboot_missing_samples_est,
-                    outage_s=state.outage_s,
-                    clock_drift_ppm=state.clock.drift_ppm,
-                    clock_resets=state.clock.reset_count,
-                    clock_warm=state.clock.is_warm,
-                    rate_hz=recent / seen_s if recent > 1 and seen_s > 0 else 0.0,
-                    last_t_host_s=ring.last_t_host_s(),
-                )
-        return {
-            serial: dataclasses.replace(s, location=self.location_of(serial)) for serial, s in result.items()
-        }
+                result[state.serial] = self._stats(state, time.monotonic())
+        return result
+
+    def _stats(self, state: _PodState, now_s: float) -> PodStats:
+        """One pod's snapshot (caller holds its lock)."""
+        link_frames = state.link.bad_frame_count if state.link is not None else 0
+        ring = state.ring
+        window_start_s = now_s - self.settings.rate_window_s
+        recent = int(np.count_nonzero(ring.t_receive_s[: ring.count] >= window_start_s))
+        # A pod seen for less than the window: count over the time it has been seen.
+        seen_s = min(self.settings.rate_window_s, now_s - state.first_t_receive_s)
+        return PodStats(
+            serial=state.serial,
+            url=state.url,
+            location=self._location(state),
+            connected=state.connected,
+            info=state.info,
+            bad_by_reason=dict(state.bad_by_reason),
+            bad_frames=state.bad_frames_closed + link_frames,
+            clock_drift_ppm=state.clock.drift_ppm,
+            clock_resets=state.clock.reset_count,
+            clock_warm=state.clock.is_warm,
+            rate_hz=recent / seen_s if recent > 1 and seen_s > 0 else 0.0,
+            last_t_host_s=ring.last_t_host_s(),
+            **dataclasses.asdict(state.counts),
+        )
 
     def latest(self) -> dict[str, LatestSample]:
         """The newest sample of every pod that has sent one, by serial."""
@@ -384,8 +391,9 @@ class PodManager:
             with state.lock:
                 if state.latest is None:
                     continue
-                sample, t_host_s = state.latest, state.latest_t_host_s
-            out[state.serial] = LatestSample(state.serial, self.location_of(state.serial), t_host_s, sample)
+                out[state.serial] = LatestSample(
+                    state.serial, self._location(state), state.last_t_host_s(), state.latest
+                )
         return out
 
     def history(self, serial: str) -> PodHistory:
@@ -464,23 +472,21 @@ class PodManager:
                 log.info("pod %s already attached at %s; ignoring %s", info.serial, state.url, url)
                 return None
             else:
-                state.reconnects += 1
+                state.counts.reconnects += 1
                 log.info("pod %s re-attached at %s", info.serial, url)
             with state.lock:
                 state.url, state.info, state.connected, state.link = url, info, True, transport
         return state
 
     def _read_loop(self, state: _PodState, transport: PodTransport) -> None:
+        # PodDisconnected propagates: `_link_loop` logs it and reopens the URL.
         while not self._stop.is_set():
-            try:
-                data = transport.read_report(self.settings.read_timeout_s)
-            except PodDisconnected:
-                return
+            data = transport.read_report(self.settings.read_timeout_s)
             if data is None:
                 continue
             t_receive_s = time.monotonic()
             with state.lock:
-                state.received += 1
+                state.counts.received += 1
                 try:
                     report = decode_report(data)
                 except ProtocolError as exc:
@@ -498,24 +504,25 @@ class PodManager:
             went_back = delta >= SEQ_MODULO // 2
             pod_clock_back = sample.t_pod_us < state.last_t_pod_us
             if delta == 0 or sample.seq in state.recent_seqs:
-                state.duplicates += 1
+                state.counts.duplicates += 1
                 return
             if went_back and SEQ_MODULO - delta <= LATE_WINDOW_SAMPLES and pod_clock_back:
                 # An earlier report arriving after a later one: it was counted missing, take that back.
-                state.late += 1
-                state.missing_samples -= 1
+                state.counts.late += 1
+                state.counts.missing_samples -= 1
                 state.recent_seqs.append(sample.seq)
                 return
             if went_back or pod_clock_back:
                 self._note_reboot(state, sample)
             else:
-                state.missing_samples += delta - 1
-                state.pod_dropped += (sample.dropped_count - state.last_dropped_count) % DROPPED_COUNT_MODULO
+                state.counts.missing_samples += delta - 1
+                dropped_delta = (sample.dropped_count - state.last_dropped_count) % DROPPED_COUNT_MODULO
+                state.counts.pod_dropped += dropped_delta
                 if state.interrupted:
                     # Same pod clock, same fit: the new sample's host time is good at once.
-                    gap_s = state.clock.host_time_s(sample.t_pod_us) - state.latest_t_host_s
-                    state.outage_s += max(0.0, gap_s)
-        if state.samples == 0:
+                    gap_s = state.clock.host_time_s(sample.t_pod_us) - state.last_t_host_s()
+                    state.counts.outage_s += max(0.0, gap_s)
+        if state.counts.samples == 0:
             state.first_t_receive_s = t_receive_s
         state.interrupted = False
         state.recent_seqs.append(sample.seq)
@@ -525,8 +532,8 @@ class PodManager:
         state.clock.update(sample.t_pod_us, t_receive_s)
         t_host_s = state.clock.host_time_s(sample.t_pod_us)
         state.ring.push(sample, t_host_s, t_receive_s)
-        state.latest, state.latest_t_host_s = sample, t_host_s
-        state.samples += 1
+        state.latest = sample
+        state.counts.samples += 1
         if state.reboot_pending is not None and state.clock.span_s >= REBOOT_GAP_FIT_S:
             self._settle_reboot_gap(state)
 
@@ -535,8 +542,8 @@ class PodManager:
         # once the new clock fit has settled (the first reports after a boot wait behind INFO and are late).
         if state.reboot_pending is not None:
             self._settle_reboot_gap(state)
-        state.reboots += 1
-        state.reboot_pending = (state.latest_t_host_s, sample.t_pod_us)
+        state.counts.reboots += 1
+        state.reboot_pending = (state.last_t_host_s(), sample.t_pod_us)
         state.clock.reset()
         state.recent_seqs.clear()
 
@@ -545,9 +552,9 @@ class PodManager:
         last_old_t_host_s, first_new_t_pod_us = state.reboot_pending
         state.reboot_pending = None
         gap_s = max(0.0, state.clock.host_time_s(first_new_t_pod_us) - last_old_t_host_s)
-        state.outage_s += gap_s
+        state.counts.outage_s += gap_s
         rate_hz = state.info.report_rate_hz if state.info is not None else self.settings.max_report_rate_hz
-        state.reboot_missing_samples_est += max(0, round(gap_s * rate_hz) - 1)
+        state.counts.reboot_missing_samples_est += max(0, round(gap_s * rate_hz) - 1)
 
 
 def _read_info(client: PodClient, attempts: int = 5) -> InfoReport:
@@ -555,6 +562,6 @@ def _read_info(client: PodClient, attempts: int = 5) -> InfoReport:
     for _ in range(attempts - 1):
         try:
             return client.info()
-        except (ProtocolError, PodTimeout):
-            continue
+        except (ProtocolError, PodTimeout) as exc:
+            log.debug("INFO from %s failed, retrying: %s", client.transport.url, exc)
     return client.info()

@@ -25,6 +25,12 @@ TEMPERATURE_CDEG_PER_C = 100
 REBOOT_BOOTLOADER_MAGIC = 0xB007100D
 COMMAND_ARGS_SIZE = 59
 RESULT_PAYLOAD_SIZE = 50
+# SET_RATE accepts only these; CALIBRATE_GYRO / CALIBRATE_ACCEL durations lie in this range (inclusive).
+REPORT_RATES_HZ = (25, 50, 100, 200)
+CALIBRATION_DURATION_MS = (500, 10000)
+# USB identity: pid.codes VID, a test-range PID until a real one is assigned.
+POD_USB_VID = 0x1209
+POD_USB_PID = 0x000A
 
 # The stable `ProtocolError.reason` keys this module raises.
 REASONS = ("short", "long", "crc", "report_id", "version", "enum", "nonfinite", "quat_norm")
@@ -185,6 +191,13 @@ def _enum(kind: type[IntEnum], value: int, what: str) -> IntEnum:
 def _finite(values: tuple[float, ...], what: str) -> None:
     if not all(math.isfinite(v) for v in values):
         raise ProtocolError("nonfinite", f"{what} {values} is not finite")
+
+
+def _zero_padded(data: bytes, size: int, what: str) -> bytes:
+    """`data` padded with zeros to the fixed `size` of its field; ValueError when it does not fit."""
+    if len(data) > size:
+        raise ValueError(f"{what}: {len(data)} bytes, at most {size}")
+    return bytes(data).ljust(size, b"\0")
 
 
 def _temperature_cdeg(temperature_c: float) -> int:
@@ -394,9 +407,7 @@ class CommandReport:
 
     def __post_init__(self) -> None:
         # Pad here so a built report equals its own decode.
-        if len(self.args) > COMMAND_ARGS_SIZE:
-            raise ValueError(f"command arguments are {len(self.args)} bytes, at most {COMMAND_ARGS_SIZE}")
-        object.__setattr__(self, "args", bytes(self.args).ljust(COMMAND_ARGS_SIZE, b"\0"))
+        object.__setattr__(self, "args", _zero_padded(self.args, COMMAND_ARGS_SIZE, "command arguments"))
 
     def encode(self) -> bytes:
         return _seal(bytearray(_COMMAND.pack(ReportId.COMMAND, self.command, self.token, self.args)))
@@ -451,9 +462,7 @@ class CommandResultReport:
     report_id = ReportId.COMMAND_RESULT
 
     def __post_init__(self) -> None:
-        if len(self.payload) > RESULT_PAYLOAD_SIZE:
-            raise ValueError(f"result payload is {len(self.payload)} bytes, at most {RESULT_PAYLOAD_SIZE}")
-        object.__setattr__(self, "payload", bytes(self.payload).ljust(RESULT_PAYLOAD_SIZE, b"\0"))
+        object.__setattr__(self, "payload", _zero_padded(self.payload, RESULT_PAYLOAD_SIZE, "result payload"))
 
     def encode(self) -> bytes:
         packed = _COMMAND_RESULT.pack(

@@ -93,9 +93,9 @@ def open_pod(url: str) -> PodTransport:
         from edge.pods import transport_serial
 
         return transport_serial.open_serial_pod(url)
-    from edge.pods import transport_i2c  # type: ignore[attr-defined]
+    from edge.pods import transport_i2c
 
-    return transport_i2c.open_i2c_pod(url)  # type: ignore[no-any-return]
+    return transport_i2c.open_i2c_pod(url)
 
 
 def enumerate_pods() -> list[PodEndpoint]:

@@ -10,16 +10,17 @@ report id as the first byte in both directions (numbered reports), so every buff
 
 from __future__ import annotations
 
+import logging
 import threading
 from types import ModuleType
 from typing import Any
 
 from edge.pods.errors import PodDisconnected, PodError
-from edge.pods.protocol import REPORT_SIZE
+from edge.pods.protocol import POD_USB_PID, POD_USB_VID, REPORT_SIZE
 from edge.pods.transport import PodEndpoint, PodTransport, split_url
 
-POD_USB_VID = 0x1209
-POD_USB_PID = 0x000A
+log = logging.getLogger(__name__)
+
 POD_USAGE_PAGE = 0xFF00
 # hid_read_timeout with 0 ms would not wait at all; hidapi's Python binding treats 0 as "block forever".
 _MIN_READ_TIMEOUT_MS = 1
@@ -102,7 +103,8 @@ def enumerate_hid_pods(schemes: tuple[str, ...] = ("hidraw", "hid")) -> list[Pod
     for scheme in schemes:
         try:
             backend = _backend(scheme)
-        except PodError:
+        except PodError as exc:
+            log.debug("not enumerating %s:// pods: %s", scheme, exc)
             continue
         for info in backend.enumerate(POD_USB_VID, POD_USB_PID):
             # Some backends cannot read the report descriptor and say 0; the VID/PID pair is ours anyway.

@@ -25,6 +25,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from vqf import VQF
 
 import edge
 from edge.pods.errors import PodDisconnected, PodError, ProtocolError
@@ -39,10 +40,13 @@ from edge.pods.icm45686 import (
     SMBusLike,
 )
 from edge.pods.protocol import (
+    CALIBRATION_DURATION_MS,
+    REPORT_RATES_HZ,
     REPORT_SIZE,
     BodyLocation,
     CalibFlags,
     Command,
+    CommandReport,
     CommandResultReport,
     CommandStatus,
     Hardware,
@@ -51,13 +55,10 @@ from edge.pods.protocol import (
     ReportId,
     SampleFlags,
     SampleReport,
-    crc16,
 )
 from edge.pods.transport import PodTransport, split_url
 
 STANDARD_GRAVITY_MPS2 = 9.80665
-REPORT_RATES_HZ = (25, 50, 100, 200)
-CALIBRATION_DURATION_MS = (500, 10000)
 # Stillness during CALIBRATE_GYRO: VQF's own rest thresholds (restThGyr 2 deg/s, restThAcc 0.5 m/s^2).
 CALIB_REST_GYR_RPS = math.radians(2.0)
 CALIB_REST_ACC_MPS2 = 0.5
@@ -156,9 +157,6 @@ class I2cPod:
         serial: str,
         settings: I2cPodSettings | None = None,
     ) -> None:
-        from vqf import VQF
-
-        self._vqf_class = VQF
         self.imu = imu
         self.serial = serial
         self.settings = settings or I2cPodSettings()
@@ -314,7 +312,7 @@ class I2cPod:
         if now_ns - self._last_retune_ns < RATE_RETUNE_INTERVAL_S * 1e9:
             return
         state = self._vqf.state
-        self._vqf = self._vqf_class(1.0 / rate_hz)
+        self._vqf = VQF(1.0 / rate_hz)
         self._vqf.state = state
         self._filter_rate_hz = rate_hz
         self._last_retune_ns = now_ns
@@ -418,18 +416,23 @@ class I2cPod:
         return self._result.encode()
 
     def handle_command(self, report: bytes) -> None:
-        """A COMMAND feature report (already checked to be 64 bytes with id COMMAND)."""
-        now_us = self.now_us()
-        command, token = report[1], report[2]
-        args = bytes(report[3:62])
-        (crc_sent,) = struct.unpack_from("<H", report, 62)
-        if crc_sent != crc16(bytes(report[:62])):
-            self._result = CommandResultReport(command, token, CommandStatus.BAD_CRC, now_us)
-            return
-        status, payload = self._run_command(command, token, args, now_us)
-        self._result = CommandResultReport(command, token, status, now_us, payload)
+        """A COMMAND feature report (already checked to be 64 bytes with id COMMAND).
 
-    def _run_command(self, command: int, token: int, args: bytes, now_us: int) -> tuple[CommandStatus, bytes]:
+        As on the pod: a command byte outside `Command` answers UNKNOWN_COMMAND, any other decode failure
+        (a CRC mismatch) BAD_CRC, both echoing the command and token bytes received."""
+        now_us = self.now_us()
+        try:
+            decoded = CommandReport.decode(report)
+        except ProtocolError as err:
+            status = CommandStatus.UNKNOWN_COMMAND if err.reason == "enum" else CommandStatus.BAD_CRC
+            self._result = CommandResultReport(report[1], report[2], status, now_us)
+            return
+        status, payload = self._run_command(decoded.command, decoded.token, decoded.args, now_us)
+        self._result = CommandResultReport(decoded.command, decoded.token, status, now_us, payload)
+
+    def _run_command(
+        self, command: Command, token: int, args: bytes, now_us: int
+    ) -> tuple[CommandStatus, bytes]:
         if command == Command.SET_BODY_LOCATION:
             if args[0] not in BodyLocation._value2member_map_:
                 return CommandStatus.BAD_ARGUMENT, b""

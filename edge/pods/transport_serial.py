@@ -20,11 +20,9 @@ from serial.tools import list_ports
 
 from edge.pods.errors import PodDisconnected, PodError, PodTimeout
 from edge.pods.framing import DELIMITER, Channel, FrameDecoder, encode_frame
-from edge.pods.protocol import REPORT_SIZE
+from edge.pods.protocol import POD_USB_PID, POD_USB_VID, REPORT_SIZE
 from edge.pods.transport import PodEndpoint, PodTransport, split_url
 
-POD_USB_VID = 0x1209
-POD_USB_PID = 0x000A
 UART_BAUD = 921_600
 FEATURE_TIMEOUT_S = 1.0
 # Ten seconds of samples at 200 Hz: a caller that stalls longer loses the oldest, counted in overrun_count.

@@ -843,33 +843,6 @@ mod tests {
     }
 
     #[test]
-    fn info_round_trip() {
-        let info = InfoReport {
-            fw_version: [0, 1, 2],
-            hardware: Hardware::Rp2040,
-            serial: [0xE6, 0x61, 0x38, 0x52, 0x83, 0x4A, 0x2B, 0x2F],
-            body_location: BodyLocation::Head,
-            imu_who_am_i: 0xE9,
-            report_rate_hz: 200,
-            fusion_rate_hz: 400,
-            measured_imu_rate_mhz: 399_987,
-            uptime_ms: 123_456,
-            usb_dropped_count: 7,
-            i2c_error_count: 3,
-            imu_reinit_count: 1,
-            fifo_overflow_count: 2,
-            calib_flags: calib_flags::GYRO_BIAS_STORED | calib_flags::LOADED_FROM_FLASH,
-            status: LedCode::Identify,
-            gyro_bias_rps: [0.001, -0.002, 0.0],
-            temperature_cdeg: 3150,
-        };
-        let b = info.encode();
-        assert_eq!(b[15], 0xE9);
-        assert_eq!(&b[6..14], &info.serial);
-        assert_eq!(InfoReport::decode(&b), Ok(info));
-    }
-
-    #[test]
     fn command_and_result_round_trip() {
         let c = CommandReport::time_sync(42, 1_700_000_000_000_000);
         let b = c.encode();

@@ -1,6 +1,7 @@
 //! Golden vectors: builds a representative set of reports, frames and a calibration record, and checks
 //! that `firmware/golden/reports.json` holds exactly them (UPDATE_GOLDEN=1 rewrites it). The Python tests
-//! decode every vector and compare its fields, which keeps both implementations byte-compatible.
+//! decode every vector and compare its fields, which keeps both implementations byte-compatible. Each
+//! `*_vector` builder first checks that its value decodes back to itself exactly (the round trip tests).
 //!
 //! Field values are JSON numbers; f32 values are printed as the exact f64 they widen to (Rust `{:?}`
 //! shortest round-trip form), so `struct.unpack("<f", ...)[0] == field` holds in Python.
@@ -62,6 +63,7 @@ fn hex(b: &[u8]) -> String {
 }
 
 fn sample_vector(name: &str, s: SampleReport) -> Vector {
+    assert_eq!(SampleReport::decode(&s.encode()), Ok(s), "{name}");
     Vector {
         name: name.into(),
         kind: "sample",
@@ -86,6 +88,7 @@ fn sample_vector(name: &str, s: SampleReport) -> Vector {
 }
 
 fn info_vector(name: &str, i: InfoReport) -> Vector {
+    assert_eq!(InfoReport::decode(&i.encode()), Ok(i), "{name}");
     Vector {
         name: name.into(),
         kind: "info",
@@ -118,6 +121,7 @@ fn info_vector(name: &str, i: InfoReport) -> Vector {
 }
 
 fn command_vector(name: &str, c: CommandReport) -> Vector {
+    assert_eq!(CommandReport::decode(&c.encode()), Ok(c), "{name}");
     Vector {
         name: name.into(),
         kind: "command",
@@ -131,6 +135,7 @@ fn command_vector(name: &str, c: CommandReport) -> Vector {
 }
 
 fn result_vector(name: &str, r: CommandResultReport) -> Vector {
+    assert_eq!(CommandResultReport::decode(&r.encode()), Ok(r), "{name}");
     Vector {
         name: name.into(),
         kind: "command_result",
@@ -157,6 +162,7 @@ fn frame_vector(name: &str, channel: Channel, body: &[u8]) -> Vector {
 }
 
 fn calib_vector(name: &str, c: CalibRecord) -> Vector {
+    assert_eq!(CalibRecord::from_bytes(&c.to_bytes()), Ok(c), "{name}");
     Vector {
         name: name.into(),
         kind: "calib",
