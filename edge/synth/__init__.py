@@ -1,0 +1,12 @@
+"""Sensor synthesis: virtual IMU pods and a virtual stereo camera on real mocap, plus foot-contact labels.
+
+Modules: `imu` (the six pods, model or pod-simulator mode), `contact` (foot contact from foot speed),
+`keypoints`, `stereo`, `conditions` (the camera side). This package file only holds the root error, so
+that importing one stage does not drag in the others.
+"""
+
+from edge.errors import SiposeError
+
+
+class SynthError(SiposeError):
+    """Root of the synthesis errors: bad inputs or settings, or a pod simulator that failed."""
