@@ -1,4 +1,4 @@
-"""Where things live: the shared data folder, the firmware tree, the per-user state folder.
+"""Where things live: the shared data folder, the firmware tree, the model artifacts, the per-user state.
 
 Every environment variable the runtime reads is read here, once.
 """
@@ -38,3 +38,12 @@ def pod_sim_binary() -> Path | None:
         if candidate.exists():
             return candidate
     return None
+
+
+MODEL_DIR = REPO_ROOT / "models" / "artifacts"
+
+
+def model_dir() -> Path:
+    """The shipped fusion models (`NAME.onnx`, `NAME.int8.onnx`, `NAME.json`, `NAME.pt`):
+    `SIPOSE_MODEL_DIR`, default `models/artifacts` in the tree."""
+    return Path(os.environ.get("SIPOSE_MODEL_DIR", MODEL_DIR))

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.pods.fusion_eval import quat_mul
+from edge.body.rotations import quat_mul
 
 WHO_AM_I = 0xE9
 REG_PWR_MGMT0 = 0x10

@@ -12,11 +12,13 @@ from scipy.spatial.transform import Rotation
 
 from edge import cli_eval
 from edge.body.fk import forward_kinematics
+from edge.body.keypoints import coco17_from_body
 from edge.body.shape import MEAN_BODY
 from edge.body.skeleton import N_JOINTS
 from edge.eval.harness import METRIC_KEYS, EvalError, EvalSettings, evaluate, find_bvh_files, format_table
 from edge.eval.methods import (
     METHODS,
+    EvalInputs,
     FunctionMethod,
     MethodError,
     Prediction,
@@ -28,7 +30,7 @@ from edge.eval.methods import (
 )
 from edge.paths import shared_data_dir
 from edge.synth.conditions import CONDITION_NAMES
-from edge.synth.keypoints import coco17_from_body
+from edge.synth.stereo import OAK_D, look_at, observe_body
 
 # --- methods -------------------------------------------------------------------------------------
 
@@ -72,6 +74,30 @@ def test_camera_only_recovers_the_root_of_an_upright_mean_body_with_any_heading(
     conf[3, 12] = 0.0
     held = camera_only_root(p_c_m, conf, rot_cw, t_cw)
     np.testing.assert_allclose(held[3], root_m[2], atol=1e-9)
+
+
+def test_camera_only_method_uses_the_subjects_own_shape() -> None:
+    # A tall subject: the mean body's hip-centre-to-pelvis offset would put its root 1.6 cm off.
+    n = 6
+    shape = MEAN_BODY.scaled(1.15)
+    rot_local = np.broadcast_to(np.eye(3), (n, N_JOINTS, 3, 3)).copy()
+    root_m = np.tile([0.0, 1.05, 0.0], (n, 1))
+    pos_m, rot_world = forward_kinematics(rot_local, shape, root_m)
+    camera = look_at(np.array([0.0, 1.2, 3.0]), root_m[0])
+    stereo = observe_body(pos_m, rot_world, OAK_D, camera, np.random.default_rng(0), "ideal")
+    inputs = EvalInputs(
+        fps=60.0,
+        n_frames=n,
+        shape=shape,
+        imu=None,
+        stereo=stereo,
+        rot_camera_from_world=camera.rot_camera_from_world,
+        t_camera_from_world_m=camera.t_camera_from_world_m,
+        root_pos0_m=root_m[0],
+        root_vel0_mps=np.zeros(3),
+    )
+    prediction = get_method("camera_only").run(inputs)
+    np.testing.assert_allclose(prediction.root_pos_m, root_m, atol=1e-9)
 
 
 def test_registry_refuses_duplicates_and_unknown_names() -> None:
@@ -136,7 +162,7 @@ def test_report_layout_and_nulls(report: dict) -> None:
 
 def test_camera_only_translation_error_grows_with_the_keypoint_noise(report: dict) -> None:
     te = {cond: block["methods"]["camera_only"]["te_cm"] for cond, block in report["conditions"].items()}
-    # Ideal keypoints: only the mean body's hip-to-pelvis offset against the subject's own is wrong.
+    # Ideal keypoints: only the pelvis's pitch, which the two hips cannot see, turns the hip-to-pelvis offset.
     assert te["ideal"] < 2.0
     # Per-axis Gaussian noise on the two hips, averaged: |e| ~ sigma * 1.6 / sqrt(2) -> ~5.6 and ~17 cm.
     assert 3.0 < te["noise5"] < 9.0

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from edge.body.rotations import quat_mul
 from edge.pods import fusion_eval
 from edge.pods.fusion_eval import (
     FusionRun,
@@ -22,7 +23,6 @@ from edge.pods.fusion_eval import (
     load_broad_trial,
     orientation_errors,
     quat_about_z,
-    quat_mul,
     run_madgwick,
     run_pod_fusion,
     run_vqf_python,

@@ -4,8 +4,7 @@ Gaussian conditions, seeded determinism, and a real mocap take."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from functools import cached_property
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -13,9 +12,16 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from edge.body.fk import forward_kinematics
+from edge.body.keypoints import (
+    FACE_OFFSETS_HEAD_M,
+    KeypointError,
+    coco17_from_body,
+    hip_centre,
+    root_relative,
+)
 from edge.body.shape import MEAN_BODY
 from edge.body.skeleton import COCO17_BODY_JOINTS, COCO17_INDEX, JOINT_INDEX
-from edge.mocap.retarget import load_motion
+from edge.mocap.retarget import Motion, load_motion
 from edge.paths import shared_data_dir
 from edge.synth import SynthError
 from edge.synth.conditions import (
@@ -26,7 +32,6 @@ from edge.synth.conditions import (
     parse_condition,
     segments_to_mask,
 )
-from edge.synth.keypoints import FACE_OFFSETS_HEAD_M, coco17_from_body, hip_centre, root_relative
 from edge.synth.stereo import (
     OAK_D,
     ZED2,
@@ -42,26 +47,20 @@ PELVIS_HEIGHT_M = 0.95
 CONF_ONE = DetectorSettings(conf_visible_range=(1.0, 1.0), conf_jitter=0.0)
 
 
-@dataclass
-class StaticBody:
-    """A body standing still (T-pose unless rotations are given), with Motion's FK attributes."""
-
-    n_frames: int
-    rot_local: np.ndarray | None = None
-    fps: float = 60.0
-
-    @cached_property
-    def _fk(self) -> tuple[np.ndarray, np.ndarray]:
-        rot = self.rot_local if self.rot_local is not None else np.tile(np.eye(3), (self.n_frames, 24, 1, 1))
-        return forward_kinematics(rot, MEAN_BODY, np.tile([0.0, PELVIS_HEIGHT_M, 0.0], (self.n_frames, 1)))
-
-    @property
-    def pos_world_m(self) -> np.ndarray:
-        return self._fk[0]
-
-    @property
-    def rot_world_from_joint(self) -> np.ndarray:
-        return self._fk[1]
+def static_body(n_frames: int, fps: float = 60.0) -> Motion:
+    """The mean body standing still in the T-pose, pelvis PELVIS_HEIGHT_M above the origin."""
+    return Motion(
+        name="static",
+        subject="",
+        source="generic",
+        fps=fps,
+        rot_local=np.tile(np.eye(3), (n_frames, 24, 1, 1)),
+        root_pos_m=np.tile([0.0, PELVIS_HEIGHT_M, 0.0], (n_frames, 1)),
+        shape=MEAN_BODY,
+        shape_is_subjects_own=False,
+        unmapped_joints=[],
+        fps_source=fps,
+    )
 
 
 def camera_in_front(distance_m: float, side_m: float = 0.0) -> object:
@@ -69,7 +68,7 @@ def camera_in_front(distance_m: float, side_m: float = 0.0) -> object:
     return look_at(np.array([side_m, 1.2, distance_m]), np.array([side_m, PELVIS_HEIGHT_M, 0.0]))
 
 
-def depth_std_m(body: StaticBody, distance_m: float, settings: DetectorSettings, seed: int) -> np.ndarray:
+def depth_std_m(body: Motion, distance_m: float, settings: DetectorSettings, seed: int) -> np.ndarray:
     """Per-keypoint std (17,) of the lifted depth of a static subject; and its true depths."""
     obs = observe_body(
         body.pos_world_m, body.rot_world_from_joint, OAK_D, camera_in_front(distance_m),
@@ -80,7 +79,7 @@ def depth_std_m(body: StaticBody, distance_m: float, settings: DetectorSettings,
 
 
 def test_depth_noise_grows_as_z_squared_over_f_b() -> None:
-    body = StaticBody(600)
+    body = static_body(600)
     sigma_disp_px = float(CONF_ONE.disparity_sigma_px(1.0))
     assert sigma_disp_px == pytest.approx(np.sqrt(2) * CONF_ONE.sigma_unshared_px)
     measured = {}
@@ -96,7 +95,7 @@ def test_depth_noise_grows_as_z_squared_over_f_b() -> None:
 
 
 def test_depth_noise_with_default_detector_follows_z_squared_and_confidence_gain() -> None:
-    body = StaticBody(600)
+    body = static_body(600)
     settings = DetectorSettings()
     std2, z2 = depth_std_m(body, 2.0, settings, seed=11)
     std6, z6 = depth_std_m(body, 6.0, settings, seed=12)
@@ -108,7 +107,7 @@ def test_depth_noise_with_default_detector_follows_z_squared_and_confidence_gain
 
 
 def test_out_of_view_points_get_zero_confidence() -> None:
-    body = StaticBody(30)
+    body = static_body(30)
     # 2 m away, 1.1 m to the subject's right: the left elbow and hand leave both images.
     camera = camera_in_front(2.0, side_m=-1.1)
     obs = observe_body(
@@ -148,7 +147,7 @@ def test_rig_project_matches_cv2_project_points() -> None:
 
 
 def side_observation(camera_x_m: float, camera_z_m: float) -> tuple[np.ndarray, np.ndarray]:
-    body = StaticBody(20)
+    body = static_body(20)
     camera = look_at(np.array([camera_x_m, 1.2, camera_z_m]), np.array([0.0, PELVIS_HEIGHT_M, 0.0]))
     obs = observe_body(
         body.pos_world_m, body.rot_world_from_joint, OAK_D, camera, np.random.default_rng(1), "stereo"
@@ -205,7 +204,7 @@ def test_dropout_segments_lengths_fraction_and_determinism() -> None:
 
 
 def test_dropout_condition_zeroes_the_camera_inside_segments() -> None:
-    body = StaticBody(1200)
+    body = static_body(1200)
     obs = observe_body(
         body.pos_world_m, body.rot_world_from_joint, OAK_D, camera_in_front(3.0),
         np.random.default_rng(4), "dropout",
@@ -218,7 +217,7 @@ def test_dropout_condition_zeroes_the_camera_inside_segments() -> None:
 
 
 def test_gaussian_and_ideal_conditions() -> None:
-    body = StaticBody(2000)
+    body = static_body(2000)
     camera = camera_in_front(3.0)
     ideal = observe_body(
         body.pos_world_m, body.rot_world_from_joint, OAK_D, camera, np.random.default_rng(0), "ideal"
@@ -255,7 +254,7 @@ def test_face_keypoints_follow_the_head_frame() -> None:
 
 
 def test_place_camera_in_front_at_range_and_looking_at_subject() -> None:
-    body = StaticBody(10)
+    body = static_body(10)
     floor_y = body.pos_world_m[:, [10, 11], 1].min()
     for seed in range(30):
         camera = place_camera(np.random.default_rng(seed), body)
@@ -274,7 +273,7 @@ def test_place_camera_in_front_at_range_and_looking_at_subject() -> None:
 
 
 def test_seeded_determinism() -> None:
-    body = StaticBody(120)
+    body = static_body(120)
     a = synthesize_keypoints(body, OAK_D, np.random.default_rng(9), "dropout")
     b = synthesize_keypoints(body, OAK_D, np.random.default_rng(9), "dropout")
     c = synthesize_keypoints(body, OAK_D, np.random.default_rng(10), "dropout")
@@ -310,5 +309,5 @@ def test_real_mocap_walk_through_the_stereo_model() -> None:
 def test_settings_are_frozen_and_validated() -> None:
     with pytest.raises(SynthError, match="baseline"):
         replace(OAK_D, baseline_m=0.0)
-    with pytest.raises(SynthError, match=r"\(T, 24, 3\)"):
+    with pytest.raises(KeypointError, match=r"\(T, 24, 3\)"):
         coco17_from_body(np.zeros((5, 23, 3)), np.zeros((5, 23, 3, 3)))

@@ -15,9 +15,9 @@ import pytest
 from fake_icm45686 import ConstantRotation, FakeIcm45686Bus
 from podkit import read_samples, reseal
 
+from edge.body.rotations import quat_conj, quat_mul
 from edge.pods import icm45686
 from edge.pods.errors import PodDisconnected, PodError, ProtocolError
-from edge.pods.fusion_eval import quat_conj, quat_mul
 from edge.pods.protocol import (
     BodyLocation,
     Command,

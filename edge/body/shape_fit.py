@@ -34,7 +34,6 @@ differences, evaluated as one batch through the vectorised FK.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,9 +41,10 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from edge.body.fk import forward_kinematics
+from edge.body.keypoints import coco17_from_body
 from edge.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from edge.body.shape import MEAN_BODY, STD_BONE_LENGTHS_M, TEMPLATE_DIRECTIONS, BodyShape, ShapeError
-from edge.body.skeleton import COCO17_BODY_JOINTS, COCO17_FACE, N_BONES, N_JOINTS, PARENTS
+from edge.body.skeleton import N_BONES, N_JOINTS, PARENTS
 
 # Joints whose local rotation is fitted: everything that moves a COCO keypoint. Ankles, feet, wrists
 # and hands only move unobserved bones, so they stay at the rest pose.
@@ -116,25 +116,6 @@ class ShapeFit:
     fit_time_s: float
 
 
-def _keypoint_model() -> tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], np.ndarray]:
-    """COCO-17 from the body, and the (17,) mask of keypoints the model places."""
-    try:  # edge.synth.keypoints owns the face points; until it lands the face is not modelled
-        from edge.synth.keypoints import coco17_from_body
-    except ImportError:
-        body = np.array(sorted(COCO17_BODY_JOINTS))
-        joints = np.array([COCO17_BODY_JOINTS[i] for i in body])
-
-        def body_only(pos_world_m: np.ndarray, rot_world_from_joint: np.ndarray) -> np.ndarray:
-            out = np.zeros(pos_world_m.shape[:-2] + (17, 3))
-            out[..., body, :] = pos_world_m[..., joints, :]
-            return out
-
-        mask = np.ones(17, dtype=bool)
-        mask[list(COCO17_FACE)] = False
-        return body_only, mask
-    return coco17_from_body, np.ones(17, dtype=bool)
-
-
 def _kabsch(model: np.ndarray, observed: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, float]:
     """Weighted rotation R and scale s minimising sum w ||s R (model - cm) - (observed - co)||^2."""
     w = weight / weight.sum()
@@ -196,7 +177,6 @@ class _Problem:
         self.kp_weight = kp_weight
         self.settings = settings
         self.rot0 = rot0
-        self.keypoints_of, self.kp_mask = _keypoint_model()
         self.n_pose = 3 * len(POSE_JOINTS)
         self.n = 1 + N_BONES + self.n_pose + 6  # g, d (23), Phi, omega (3), t (3)
         self.prior_len = settings.prior.bone_lengths_m
@@ -225,6 +205,7 @@ class _Problem:
         return lengths, rot_local, t, d
 
     def body(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(B, n) -> joints (B, 24, 3) and their rotations (B, 24, 3, 3), camera frame; lengths, d (B, 23)."""
         lengths, rot_local, t, d = self.unpack(x)
         offsets = np.zeros((x.shape[0], N_JOINTS, 3))
         offsets[:, 1:] = TEMPLATE_DIRECTIONS * lengths[:, :, None]
@@ -235,8 +216,8 @@ class _Problem:
         """(B, n) parameter vectors -> (B, m) residuals (see `chamfer_residuals` for `capsule_of_point`)."""
         s = self.settings
         pos, rot_world, _, d = self.body(x)
-        kp = self.keypoints_of(pos, rot_world)  # (B, 17, 3)
-        w = np.sqrt(s.lambda_skel * self.kp_weight * self.kp_mask)[None, :, None]
+        kp = coco17_from_body(pos, rot_world)  # (B, 17, 3)
+        w = np.sqrt(s.lambda_skel * self.kp_weight)[None, :, None]
         parts = [(w * (kp - self.kp_mean_m)).reshape(x.shape[0], -1)]
         i = 1 + N_BONES
         parts.append(np.sqrt(s.lambda_phi) * x[:, i : i + self.n_pose])
@@ -325,8 +306,7 @@ def fit_shape_tpose(
     kp_mean_m = (conf[..., None] * kp_filled).sum(axis=0) / np.maximum(conf_sum, 1e-12)[:, None]  # (17, 3)
     kp_weight = conf_sum / n_frames  # (17,)
 
-    keypoints_of, kp_mask = _keypoint_model()
-    usable = (kp_weight > 0) & kp_mask
+    usable = kp_weight > 0
     if usable.sum() < settings.min_keypoints:
         raise ShapeFitError(
             f"only {int(usable.sum())} keypoints have any confidence; "
@@ -336,7 +316,7 @@ def fit_shape_tpose(
     # Initial guess: the prior body in its rest pose, aligned to the keypoints (rotation + size).
     rest = np.zeros((1, N_JOINTS, 3, 3)) + np.eye(3)
     pos0, rot0_world = forward_kinematics(rest, settings.prior)
-    model_kp = keypoints_of(pos0, rot0_world)[0]  # (17, 3)
+    model_kp = coco17_from_body(pos0, rot0_world)[0]  # (17, 3)
     rot0, scale0 = _kabsch(model_kp[usable], kp_mean_m[usable], kp_weight[usable])
     w = kp_weight[usable] / kp_weight[usable].sum()
     t0 = w @ kp_mean_m[usable] - scale0 * rot0 @ (w @ model_kp[usable])
@@ -345,6 +325,8 @@ def fit_shape_tpose(
     x0[0] = np.log(max(scale0, 1e-3))
     x0[-3:] = t0
 
+    # Forward-difference step for every parameter: log-lengths, rad and m are all O(0.01-1) here, and
+    # 1e-6 sits near sqrt(float64 eps) times that, where truncation and rounding errors balance.
     step = 1e-6
 
     def fun(x: np.ndarray) -> np.ndarray:
@@ -361,10 +343,9 @@ def fit_shape_tpose(
     x = result.x
     pos, rot_world, lengths, _ = problem.body(x[None])
     _, rot_local, root, _ = problem.unpack(x[None])
-    kp_fit = keypoints_of(pos, rot_world)[0]
+    kp_fit = coco17_from_body(pos, rot_world)[0]
     err2 = np.sum((keypoints_m - kp_fit) ** 2, axis=-1)  # (T, 17)
-    weight = conf * kp_mask
-    residual = float(np.sqrt(np.sum(weight * np.where(weight > 0, err2, 0.0)) / max(weight.sum(), 1e-12)))
+    residual = float(np.sqrt(np.sum(conf * np.where(conf > 0, err2, 0.0)) / max(conf.sum(), 1e-12)))
     rot_cam = rot_local[0, 0].copy()
     body_local = rot_local[0].copy()
     body_local[0] = np.eye(3)

@@ -40,33 +40,18 @@ N_JOINTS = 24
 N_BONES = 23
 JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINT_NAMES)}
 
+
+def _mirror_name(name: str, left: str, right: str) -> str:
+    """`name` with its `left` / `right` prefix swapped; a name with neither is its own mirror."""
+    if name.startswith(left):
+        return right + name[len(left) :]
+    if name.startswith(right):
+        return left + name[len(right) :]
+    return name
+
+
 # Left <-> right: MIRROR_JOINTS[i] is the joint that i becomes when the body is mirrored through x = 0.
-MIRROR_JOINTS: tuple[int, ...] = (
-    0,
-    2,
-    1,
-    3,
-    5,
-    4,
-    6,
-    8,
-    7,
-    9,
-    11,
-    10,
-    12,
-    14,
-    13,
-    15,
-    17,
-    16,
-    19,
-    18,
-    21,
-    20,
-    23,
-    22,
-)
+MIRROR_JOINTS: tuple[int, ...] = tuple(JOINT_INDEX[_mirror_name(n, "L_", "R_")] for n in JOINT_NAMES)
 
 # The six pod sites, keyed by BodyLocation name in lower case; the joint numbers are defined once, in
 # edge.pods.protocol (BodyLocation.smpl_joint), and only re-keyed here.
@@ -101,25 +86,16 @@ COCO17_NAMES: tuple[str, ...] = (
     "right_ankle",
 )
 COCO17_INDEX: dict[str, int] = {name: i for i, name in enumerate(COCO17_NAMES)}
-COCO17_MIRROR: tuple[int, ...] = (0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15)
+COCO17_MIRROR: tuple[int, ...] = tuple(COCO17_INDEX[_mirror_name(n, "left_", "right_")] for n in COCO17_NAMES)
 
 # The COCO keypoints that sit on a body joint: COCO index -> joint index. The five face points (nose,
-# eyes, ears) have no joint; edge.synth.keypoints places them from the head joint and its frame.
+# eyes, ears) have no joint; edge.body.keypoints places them from the head joint and its frame.
 COCO17_BODY_JOINTS: dict[int, int] = {
-    5: 16,  # left_shoulder  -> L_Shoulder
-    6: 17,  # right_shoulder -> R_Shoulder
-    7: 18,  # left_elbow     -> L_Elbow
-    8: 19,  # right_elbow    -> R_Elbow
-    9: 20,  # left_wrist     -> L_Wrist
-    10: 21,  # right_wrist   -> R_Wrist
-    11: 1,  # left_hip       -> L_Hip
-    12: 2,  # right_hip      -> R_Hip
-    13: 4,  # left_knee      -> L_Knee
-    14: 5,  # right_knee     -> R_Knee
-    15: 7,  # left_ankle     -> L_Ankle
-    16: 8,  # right_ankle    -> R_Ankle
-}
-COCO17_FACE: tuple[int, ...] = (0, 1, 2, 3, 4)
+    COCO17_INDEX[f"{side}_{part}"]: JOINT_INDEX[f"{side[0].upper()}_{part.capitalize()}"]
+    for part in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")
+    for side in ("left", "right")
+}  # left_shoulder -> L_Shoulder, ..., right_ankle -> R_Ankle, in COCO order
+COCO17_FACE: tuple[int, ...] = tuple(i for i in range(len(COCO17_NAMES)) if i not in COCO17_BODY_JOINTS)
 
 # TransNet's input (paper Sec. III-C-1): "the nose, eyes, ears, shoulders, and hips", 9 COCO indices in
 # COCO order; the head and trunk move with the root, the limbs do not.

@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from edge.body.fk import forward_kinematics
 from edge.errors import SiposeError
+from edge.eval import fusion_methods as _fusion_methods  # noqa: F401  (registers the shipped trained methods)
 from edge.eval import metrics
 from edge.eval.methods import METHODS, EvalInputs, Method, Prediction, available, get_method
 from edge.eval.synthesis import Session, SynthSettings, check_conditions, synthesize_session, truncate_motion

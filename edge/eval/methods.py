@@ -11,8 +11,12 @@ the camera/world frame".
 Baselines that need no trained model:
 
 - `camera_only`: root from the lifted hip keypoints alone: the midpoint of `left_hip`/`right_hip` of
-  p_C plus the mean body's constant hip-centre-to-pelvis offset (turned by the heading the two hips
-  give); frames where either hip has confidence 0 hold the last value. No pose.
+  p_C plus the subject's constant hip-centre-to-pelvis offset (from `EvalInputs.shape`, turned by the
+  heading the two hips give); frames where either hip has confidence 0 hold the last value. No pose.
+  Even on ideal keypoints its TE is not 0 (about 2 cm on CMU): the offset (about 10 cm up and 4.5 cm
+  back) turns with the pelvis's pitch, which two hip points cannot see (CMU pelvises pitch about 10 deg
+  from the rest pose on average). Its roll they could see, but a 17-cm hip line under the Gaussian
+  conditions' noise tilts it by tens of degrees, which costs more than it gains (see `camera_only_root`).
 - `imu_dead_reckoning`: root by integrating the pelvis sensor's gravity-free world acceleration twice
   from the TRUE initial position and velocity. Nothing corrects it, so its error grows without bound
   (quadratically in the accelerometer bias): it shows why IMU-only translation drifts.
@@ -30,10 +34,10 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from edge.body.keypoints import HIP_KEYPOINTS, hip_centre
 from edge.body.shape import MEAN_BODY, BodyShape
 from edge.body.skeleton import IMU_SITE_ORDER, JOINT_INDEX, N_JOINTS
 from edge.errors import SiposeError
-from edge.synth.keypoints import HIP_KEYPOINTS, hip_centre
 
 if TYPE_CHECKING:
     from edge.synth.imu import ImuSeq
@@ -158,8 +162,9 @@ def camera_only_root(
     rot_camera_from_world = np.asarray(rot_camera_from_world, dtype=np.float64)
     # p_world = R^T (p_camera - t), written for row vectors.
     p_world_m = (np.asarray(p_c_m, dtype=np.float64) - t_camera_from_world_m) @ rot_camera_from_world
-    # The body's heading from the hips (+X is the body's left). The offset is nearly vertical, so a
-    # level frame (no lean) is enough, and noise in the hip keypoints cannot tilt it.
+    # The body's heading from the hips (+X is the body's left), in a level frame. Taking the hip line's
+    # roll as well would be exact for the roll but lets keypoint noise tilt the mostly vertical offset:
+    # on cmu_asfamc it lowers TE under `ideal` by 0.3 cm and raises it under noise5 / noise15 by 0.8 cm.
     up = np.array([0.0, 1.0, 0.0])
     lateral = p_world_m[:, left] - p_world_m[:, right]  # (T, 3)
     lateral[:, 1] = 0.0
@@ -192,7 +197,11 @@ def _camera_only(inputs: EvalInputs) -> Prediction:
     if inputs.stereo is None:
         raise MethodError("camera_only needs stereo keypoints, got none")
     root_m = camera_only_root(
-        inputs.stereo.p_c_m, inputs.stereo.conf, inputs.rot_camera_from_world, inputs.t_camera_from_world_m
+        inputs.stereo.p_c_m,
+        inputs.stereo.conf,
+        inputs.rot_camera_from_world,
+        inputs.t_camera_from_world_m,
+        inputs.shape,
     )
     return Prediction(root_pos_m=root_m)
 

@@ -36,18 +36,7 @@ class JointMapError(SiposeError):
 # Without these the pose is not a body: pelvis, hips, knees, ankles, shoulders, elbows, wrists, head.
 ESSENTIAL_JOINTS: tuple[str, ...] = (
     "Pelvis",
-    "L_Hip",
-    "R_Hip",
-    "L_Knee",
-    "R_Knee",
-    "L_Ankle",
-    "R_Ankle",
-    "L_Shoulder",
-    "R_Shoulder",
-    "L_Elbow",
-    "R_Elbow",
-    "L_Wrist",
-    "R_Wrist",
+    *(f"{side}_{part}" for part in ("Hip", "Knee", "Ankle", "Shoulder", "Elbow", "Wrist") for side in "LR"),
     "Head",
 )
 

@@ -40,23 +40,37 @@ def fusion_weight(conf_l: np.ndarray, conf_r: np.ndarray) -> np.ndarray:
     return np.where(positive, conf_l / np.where(positive, total, 1.0), 0.5)
 
 
+def _check_pair(
+    name: str,
+    unit: str,
+    left: np.ndarray,
+    right: np.ndarray,
+    conf_l: np.ndarray,
+    conf_r: np.ndarray,
+    dim: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The left/right points (..., N, dim) and confidences (..., N) as float64, checked to match; the
+    messages name the arguments as the callers spell them (`name`_l`unit`, e.g. p2d_l_px)."""
+    arrays = [np.asarray(a, dtype=np.float64) for a in (left, right, conf_l, conf_r)]
+    left, right, conf_l, conf_r = arrays
+    if left.shape != right.shape or left.shape[-1:] != (dim,):
+        raise LiftingError(
+            f"{name}_l{unit} {left.shape} and {name}_r{unit} {right.shape} must have the same shape "
+            f"(..., N, {dim})"
+        )
+    if conf_l.shape != left.shape[:-1] or conf_r.shape != left.shape[:-1]:
+        raise LiftingError(
+            f"conf_l {conf_l.shape} and conf_r {conf_r.shape} must have shape {left.shape[:-1]}"
+        )
+    return left, right, conf_l, conf_r
+
+
 def fuse_root_relative(
     p3d_l_m: np.ndarray, p3d_r_m: np.ndarray, conf_l: np.ndarray, conf_r: np.ndarray
 ) -> np.ndarray:
     """p_R = lambda_c p3d_l + (1 - lambda_c) p3d_r: confidence-weighted fusion of the two images'
     root-relative 3D predictions (..., N, 3), confidences (..., N). Returns p_R (..., N, 3)."""
-    p3d_l_m = np.asarray(p3d_l_m, dtype=np.float64)
-    p3d_r_m = np.asarray(p3d_r_m, dtype=np.float64)
-    conf_l = np.asarray(conf_l, dtype=np.float64)
-    conf_r = np.asarray(conf_r, dtype=np.float64)
-    if p3d_l_m.shape != p3d_r_m.shape or p3d_l_m.shape[-1:] != (3,):
-        raise LiftingError(
-            f"p3d_l_m {p3d_l_m.shape} and p3d_r_m {p3d_r_m.shape} must have the same shape (..., N, 3)"
-        )
-    if conf_l.shape != p3d_l_m.shape[:-1] or conf_r.shape != p3d_l_m.shape[:-1]:
-        raise LiftingError(
-            f"conf_l {conf_l.shape} and conf_r {conf_r.shape} must have shape {p3d_l_m.shape[:-1]}"
-        )
+    p3d_l_m, p3d_r_m, conf_l, conf_r = _check_pair("p3d", "_m", p3d_l_m, p3d_r_m, conf_l, conf_r, 3)
     lam = fusion_weight(conf_l, conf_r)[..., None]  # (..., N, 1)
     return lam * p3d_l_m + (1.0 - lam) * p3d_r_m
 
@@ -102,19 +116,8 @@ def lift_stereo(
     p_C = lambda_c z K^-1 [x_l, y_l, 1] + (1 - lambda_c) (z K^-1 [x_r, y_r, 1] + [b, 0, 0]) and
     c_C = (c_l + c_r) / 2, both zeroed where the point cannot be lifted (see the module docstring).
     """
-    p2d_l_px = np.asarray(p2d_l_px, dtype=np.float64)
-    p2d_r_px = np.asarray(p2d_r_px, dtype=np.float64)
-    conf_l = np.asarray(conf_l, dtype=np.float64)
-    conf_r = np.asarray(conf_r, dtype=np.float64)
+    p2d_l_px, p2d_r_px, conf_l, conf_r = _check_pair("p2d", "_px", p2d_l_px, p2d_r_px, conf_l, conf_r, 2)
     intrinsics = np.asarray(intrinsics, dtype=np.float64)
-    if p2d_l_px.shape != p2d_r_px.shape or p2d_l_px.shape[-1:] != (2,):
-        raise LiftingError(
-            f"p2d_l_px {p2d_l_px.shape} and p2d_r_px {p2d_r_px.shape} must have the same shape (..., N, 2)"
-        )
-    if conf_l.shape != p2d_l_px.shape[:-1] or conf_r.shape != p2d_l_px.shape[:-1]:
-        raise LiftingError(
-            f"conf_l {conf_l.shape} and conf_r {conf_r.shape} must have shape {p2d_l_px.shape[:-1]}"
-        )
     _check_camera(intrinsics, float(baseline_m), depth_range_m)
 
     depth_m, _ = depth_from_disparity(p2d_l_px[..., 0], p2d_r_px[..., 0], intrinsics[0, 0], baseline_m)

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.body.rotations import quat_conj, quat_mul
 from edge.errors import SiposeError
 from edge.paths import shared_data_dir
 from edge.pods.madgwick import DEFAULT_BETA, MadgwickSettings, madgwick_batch
@@ -51,27 +52,7 @@ class FusionEvalError(SiposeError):
     """The evaluation could not run: missing data, missing simulator binary, or a simulator failure."""
 
 
-# --- quaternion helpers, (..., 4) arrays in (w, x, y, z) order ---------------------------------------
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a (x) b, broadcasting over leading axes."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    """Inverse of a unit quaternion."""
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+# --- quaternion helpers, (..., 4) arrays in (w, x, y, z) order (quat_mul, quat_conj: edge.body.rotations)
 
 
 def quat_average(q: np.ndarray) -> np.ndarray:

@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation, RotationSpline
 
 from edge.body.fk import forward_kinematics
@@ -48,6 +47,7 @@ from edge.pods.protocol import REPORT_SIZE, SampleReport
 from edge.pods.resample import PodSeries, resample
 from edge.pods.simulator import SimulatorError, require_binary
 from edge.synth import SynthError
+from edge.synth.noise import gauss_markov
 
 if TYPE_CHECKING:
     from edge.mocap.retarget import Motion
@@ -290,23 +290,6 @@ def random_mountings(rng: np.random.Generator, range_deg: float) -> np.ndarray:
     return nominal @ axis_angle_to_matrix(axis * angle_rad[:, None])
 
 
-def _ornstein_uhlenbeck(
-    rng: np.random.Generator,
-    n_frames: int,
-    shape: tuple[int, ...],
-    std: float,
-    time_constant_s: float,
-    fps: float,
-) -> np.ndarray:
-    """Stationary first-order Gauss-Markov process (T, *shape) with the given std and time constant."""
-    if std == 0:
-        return np.zeros((n_frames,) + shape)
-    phi = math.exp(-1.0 / (fps * time_constant_s)) if time_constant_s > 0 else 0.0
-    drive = rng.standard_normal((n_frames,) + shape) * std * math.sqrt(1.0 - phi * phi)
-    start = rng.standard_normal(shape) * std  # drawn from the stationary law, so there is no warm-up
-    return lfilter([1.0], [1.0, -phi], drive, axis=0, zi=(phi * start)[None])[0]
-
-
 def _random_walk(
     rng: np.random.Generator, n_frames: int, shape: tuple[int, ...], step_std: float
 ) -> np.ndarray:
@@ -333,7 +316,7 @@ def orientation_error_world(
     walk_step_rad = math.radians(settings.yaw_random_walk_deg_per_sqrt_s) / math.sqrt(fps)
     heading_rad = heading0_rad + rate_rps * t_s[:, None] + _random_walk(rng, n_frames, shape, walk_step_rad)
     tilt_std_rad = math.radians(settings.tilt_wander_deg)
-    tilt_xz_rad = _ornstein_uhlenbeck(
+    tilt_xz_rad = gauss_markov(
         rng, n_frames, shape + (2,), tilt_std_rad, settings.tilt_wander_time_constant_s, fps
     )
     tilt_vec = np.zeros((n_frames, n_sensors, 3))

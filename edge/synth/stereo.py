@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import numpy as np
-from scipy.signal import lfilter
 
+from edge.body.keypoints import HEAD_JOINT, N_KEYPOINTS, coco17_from_body, root_relative
 from edge.body.skeleton import COCO17_INDEX, FOOT_JOINTS, JOINT_INDEX, N_JOINTS
 from edge.perception.lifting import fuse_root_relative, lift_stereo
 from edge.synth import SynthError
@@ -56,7 +56,7 @@ from edge.synth.conditions import (
     parse_condition,
     segments_to_mask,
 )
-from edge.synth.keypoints import HEAD_JOINT, N_KEYPOINTS, coco17_from_body, root_relative
+from edge.synth.noise import gauss_markov
 
 
 class MotionLike(Protocol):
@@ -388,19 +388,6 @@ def self_occluded(
     )
 
 
-def _ar1(
-    rng: np.random.Generator, shape: tuple[int, ...], sigma: float, tau_s: float, fps: float
-) -> np.ndarray:
-    """Stationary AR(1) noise (T, ...) with standard deviation `sigma` and time constant `tau_s`."""
-    white = rng.standard_normal(shape)
-    if tau_s <= 0:
-        return sigma * white
-    a = np.exp(-1.0 / (tau_s * fps))
-    start = rng.standard_normal(shape[1:])  # the value "before" frame 0, already stationary
-    out, _ = lfilter([np.sqrt(1.0 - a * a)], [1.0, -a], white, axis=0, zi=(a * start)[None])
-    return sigma * out
-
-
 def _detector_confidence(
     rng: np.random.Generator, occluded: np.ndarray, base_draw: np.ndarray, settings: DetectorSettings
 ) -> np.ndarray:
@@ -456,8 +443,9 @@ def observe_body(
     conf_l, conf_r = confs
     # The shared error's size follows the mean confidence (a point found with difficulty in both images).
     gain_shared = settings.noise_gain(0.5 * (conf_l + conf_r))[..., None]  # (T, 17, 1)
-    shared_px = _ar1(rng, (n_frames, N_KEYPOINTS, 2), settings.sigma_shared_px, settings.shared_tau_s, fps)
-    shared_rr_m = _ar1(rng, (n_frames, N_KEYPOINTS, 3), 1.0, settings.shared_tau_s, fps) * np.asarray(
+    tau_s = settings.shared_tau_s
+    shared_px = gauss_markov(rng, n_frames, (N_KEYPOINTS, 2), settings.sigma_shared_px, tau_s, fps)
+    shared_rr_m = gauss_markov(rng, n_frames, (N_KEYPOINTS, 3), 1.0, tau_s, fps) * np.asarray(
         settings.root_relative_sigma_m
     )
     p2d: list[np.ndarray] = []

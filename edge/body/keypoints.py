@@ -1,4 +1,7 @@
-"""COCO-17 keypoints from the 24-joint body, and their root-relative form (what a detector predicts).
+"""COCO-17 keypoints on the 24-joint body, and their root-relative form (what a detector predicts).
+
+Where a keypoint sits on the body is a body-model fact, shared by every stage that places or reads
+keypoints (the synthesis, the shape fit, the evaluation baselines), so it lives here.
 
 The twelve limb and trunk keypoints (shoulders, elbows, wrists, hips, knees, ankles) are the body joints
 named in `edge.body.skeleton.COCO17_BODY_JOINTS`, without offsets. COCO's annotated hips sit a few cm
@@ -15,7 +18,7 @@ nose tip 1.5 cm above and 11 cm in front, eyes 6 cm above, 8.5 cm in front and 3
 are used for every body size: head size varies far less between adults than bone lengths do.
 
 Root-relative keypoints follow BlazePose's "world landmarks": metres, origin at the hip centre (the mid
-point of the two COCO hips, not the SMPL pelvis joint, which sits higher).
+point of the two COCO hips, which are the hip joints here, not the SMPL pelvis joint, which sits higher).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from edge.body.skeleton import COCO17_BODY_JOINTS, COCO17_INDEX, COCO17_NAMES, JOINT_INDEX, N_JOINTS
-from edge.synth import SynthError
+from edge.errors import SiposeError
 
 HEAD_JOINT = JOINT_INDEX["Head"]
 """The SMPL Head joint, the anchor of the face points."""
@@ -42,15 +45,19 @@ FACE_OFFSETS_HEAD_M: dict[int, tuple[float, float, float]] = {
 HIP_KEYPOINTS: tuple[int, int] = (COCO17_INDEX["left_hip"], COCO17_INDEX["right_hip"])
 
 
+class KeypointError(SiposeError):
+    """Joint or keypoint arrays of the wrong shape."""
+
+
 def coco17_from_body(pos_world_m: np.ndarray, rot_world_from_joint: np.ndarray) -> np.ndarray:
     """COCO-17 keypoints (T, 17, 3) in the world frame from joint positions (T, 24, 3) and the joints'
     world rotations (T, 24, 3, 3) (only the head's is used)."""
     pos_world_m = np.asarray(pos_world_m, dtype=np.float64)
     rot_world_from_joint = np.asarray(rot_world_from_joint, dtype=np.float64)
     if pos_world_m.ndim != 3 or pos_world_m.shape[1:] != (N_JOINTS, 3):
-        raise SynthError(f"pos_world_m has shape {pos_world_m.shape}, expected (T, {N_JOINTS}, 3)")
+        raise KeypointError(f"pos_world_m has shape {pos_world_m.shape}, expected (T, {N_JOINTS}, 3)")
     if rot_world_from_joint.shape != pos_world_m.shape[:2] + (3, 3):
-        raise SynthError(
+        raise KeypointError(
             f"rot_world_from_joint has shape {rot_world_from_joint.shape}, "
             f"expected {pos_world_m.shape[:2] + (3, 3)}"
         )
@@ -77,5 +84,5 @@ def root_relative(keypoints_m: np.ndarray) -> np.ndarray:
     """Keypoints (..., 17, 3) relative to their hip centre, same axes (BlazePose-style world landmarks)."""
     keypoints_m = np.asarray(keypoints_m, dtype=np.float64)
     if keypoints_m.shape[-2:] != (N_KEYPOINTS, 3):
-        raise SynthError(f"keypoints_m has shape {keypoints_m.shape}, expected (..., {N_KEYPOINTS}, 3)")
+        raise KeypointError(f"keypoints_m has shape {keypoints_m.shape}, expected (..., {N_KEYPOINTS}, 3)")
     return keypoints_m - hip_centre(keypoints_m)[..., None, :]

@@ -1,0 +1,472 @@
+"""Train the fusion network (models/model.py) on the data set of `sipose dataset build` (models/dataset.py).
+
+    python -m models.train [--data DIR] [--out DIR] [--max-minutes M] [--use-shape 0|1] [--resume] ...
+    sipose train ...                       (the same, via edge/cli_train.py)
+
+Every option is a field of `TrainConfig` below (the one defaults block; `--name-with-dashes`). Sampling:
+random windows of `window_frames` from the training subjects' files; per window one keypoint condition drawn
+by `condition_weights` (mostly `stereo` and `dropout`), then with `extra_dropout_prob` one more random camera
+dropout segment (confidences -> 0) and with `imu_only_prob` no keypoints at all, so the model degrades
+gracefully to the IMUs. Validation: fixed windows of the `VAL_SUBJECTS` (never trained on) in the `stereo`
+and `dropout` conditions, logged as loss, JPE (mm, root-relative over 24 joints, a proxy of
+edge.eval.metrics' JPE) and TE (cm, root position in the camera frame). The window's first frames start the
+LSTMs from zero, as a live session does.
+
+Checkpoint `OUT/ckpt.pt`: model weights + ModelConfig, optimizer, step, elapsed time, the TrainConfig, the
+encoding constants (edge.fusion.encoding.encoding_constants) and the data set hash (`dataset_hash`).
+Saved every `ckpt_interval` steps and at the end; `--resume` continues from it. Deterministic for a seed:
+step k's batch comes from np.random.default_rng([seed, k]).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from edge.body.fk import forward_kinematics as fk_numpy
+from edge.body.shape import BodyShape
+from edge.body.skeleton import COCO_TRUNK9
+from edge.errors import SiposeError
+from edge.fusion.encoding import (
+    T_HALF_RANGE_M,
+    X_SLICES,
+    Y_SLICES,
+    FrameInputs,
+    encode,
+    encoding_constants,
+    imu_rot_world_from_bone,
+    targets,
+)
+from models.model import ModelConfig, SiposeNet, forward_kinematics, offsets_from_bone_lengths, sipose_loss
+from models.model import y_rot_local as _y_rot_local
+
+INDEX_NAME = "index.json"
+CKPT_NAME = "ckpt.pt"
+# Held-out validation subjects (CMU numbers), one per kind of source, none ever trained on: 02 (cgspeed
+# MotionBuilder, own bone lengths), 39 (CMU ASF/AMC, own bone lengths), 94 (cgspeed Daz, Indian dance):
+# about 13 % of the frames of the shared mocap. The evaluation set proper lives elsewhere (other subjects).
+VAL_SUBJECTS: tuple[str, ...] = ("02", "39", "94")
+VAL_CONDITIONS: tuple[str, ...] = ("stereo", "dropout")
+
+
+class TrainError(SiposeError):
+    """The data set is missing, empty or too short for the windows, or a checkpoint does not match."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # I/O
+    data: str = ".cache/dataset"  # folder of `sipose dataset build` (npz files + index.json)
+    out: str = "out/fusion"  # ckpt.pt goes here
+    resume: bool = False  # continue from OUT/ckpt.pt
+    # model (ModelConfig)
+    n_embd: int = 256
+    n_hidden: int = 128
+    use_shape: int = 1  # 0: the no_shape ablation (mean body in, true body in the FK loss)
+    # data
+    window_frames: int = 180  # 3 s at 60 Hz
+    batch_size: int = 16
+    condition_weights: dict[str, float] = field(
+        default_factory=lambda: {
+            "stereo": 0.35,
+            "dropout": 0.25,
+            "noise5": 0.15,
+            "noise15": 0.15,
+            "ideal": 0.1,
+        }
+    )
+    extra_dropout_prob: float = 0.3  # a window gets one more camera dropout segment
+    extra_dropout_s: tuple[float, float] = (0.2, 2.5)  # its duration range
+    imu_only_prob: float = 0.05  # a window without any keypoints
+    # optimisation
+    lr: float = 1e-3  # peak; linear warm-up, then cosine to lr / 10 over the step or time budget
+    warmup_steps: int = 50
+    grad_clip: float = 1.0
+    max_steps: int = 100_000
+    max_minutes: float = 0.0  # 0 = no time budget
+    # logging, validation, checkpoints
+    log_interval: int = 10
+    eval_interval: int = 100
+    ckpt_interval: int = 100
+    val_windows: int = 32  # per validation condition
+    seed: int = 1337
+    threads: int = 2  # torch.set_num_threads
+    device: str = "auto"  # auto: cuda when present, else cpu
+    progress: bool = True
+
+
+# ---------------------------------------------------------------------------------------------- data
+
+
+def dataset_hash(data_dir: Path) -> str:
+    """sha256 over index.json's config hash and every file's (name, input sha256, config hash)."""
+    index = json.loads((Path(data_dir) / INDEX_NAME).read_text())
+    digest = hashlib.sha256(index["config_hash"].encode())
+    for rel in sorted(index["files"]):
+        info = index["files"][rel]
+        digest.update(f"{rel}\0{info['input_sha256']}\0{info['config_hash']}\n".encode())
+    return digest.hexdigest()
+
+
+@dataclass
+class Sequence:
+    """One npz, kept in memory; per condition its keypoints and camera pose."""
+
+    rel: str
+    subject: str
+    fps: float
+    imu_rot: np.ndarray  # (T, 6, 3, 3) world_from_bone (calibrated mounting)
+    imu_acc: np.ndarray  # (T, 6, 3)
+    bone_lengths_m: np.ndarray  # (23,)
+    rot_local: np.ndarray  # (T, 24, 3, 3)
+    root_pos_m: np.ndarray  # (T, 3) world
+    contact: np.ndarray  # (T, 2) bool
+    j_true_m: np.ndarray  # (T, 24, 3) true joints in the canonical root frame
+    kp: dict[str, dict[str, np.ndarray]]  # condition -> p_c_m, p_r_m, conf, rot_cw, t_cw
+
+    @property
+    def n_frames(self) -> int:
+        return self.rot_local.shape[0]
+
+
+def load_sequence(path: Path, rel: str, subject: str) -> Sequence:
+    with np.load(path) as z:
+        conditions = sorted({k[3:].rsplit("_conf", 1)[0] for k in z.files if k.endswith("_conf")})
+        rot_local = z["rot_local"].astype(np.float64)
+        shape = BodyShape(z["bone_lengths_m"])
+        canonical = rot_local.copy()
+        canonical[:, 0] = np.eye(3)
+        j_true_m, _ = fk_numpy(canonical, shape)
+        kp = {
+            c: {
+                "p_c_m": z[f"kp_{c}_p_c_m"],
+                "p_r_m": z[f"kp_{c}_p_r_m"],
+                "conf": z[f"kp_{c}_conf"],
+                "rot_cw": z[f"kp_{c}_rot_camera_from_world"].astype(np.float64),
+                "t_cw": z[f"kp_{c}_t_camera_from_world_m"].astype(np.float64),
+            }
+            for c in conditions
+        }
+        return Sequence(
+            rel=rel,
+            subject=subject,
+            fps=float(z["fps"]),
+            imu_rot=imu_rot_world_from_bone(
+                z["imu_rot_world_from_sensor"], z["imu_rot_bone_from_sensor_calibrated"]
+            ),
+            imu_acc=z["imu_acc_world_mps2"],
+            bone_lengths_m=z["bone_lengths_m"].astype(np.float64),
+            rot_local=rot_local,
+            root_pos_m=z["root_pos_m"].astype(np.float64),
+            contact=z["contact"],
+            j_true_m=j_true_m.astype(np.float32),
+            kp=kp,
+        )
+
+
+def load_dataset(data_dir: Path, show_progress: bool = True) -> tuple[list[Sequence], list[Sequence]]:
+    """(train, val) sequences; val = the files of VAL_SUBJECTS."""
+    index_path = Path(data_dir) / INDEX_NAME
+    if not index_path.is_file():
+        raise TrainError(f"{index_path} does not exist; build the data set first: sipose dataset build")
+    files = json.loads(index_path.read_text())["files"]
+    if not files:
+        raise TrainError(f"{index_path} lists no files")
+    train, val = [], []
+    for rel in tqdm(sorted(files), desc="loading", disable=not show_progress):
+        info = files[rel]
+        seq = load_sequence(Path(data_dir) / info["npz"], rel, str(info["subject"]))
+        (val if seq.subject in VAL_SUBJECTS else train).append(seq)
+    return train, val
+
+
+def _window_batch(
+    items: list[tuple[Sequence, int, str, np.ndarray]], window: int, use_shape: bool
+) -> dict[str, torch.Tensor]:
+    """(sequence, start frame, condition, conf multiplier (window, 17)) per window -> batch tensors."""
+    x, y, rot_cam_root, j_true, bones, contact = [], [], [], [], [], []
+    for seq, start, cond, conf_mult in items:
+        sl = slice(start, start + window)
+        kp = seq.kp[cond]
+        conf = kp["conf"][sl] * conf_mult
+        x.append(
+            encode(
+                FrameInputs(
+                    seq.imu_rot[sl],
+                    seq.imu_acc[sl],
+                    kp["rot_cw"],
+                    kp["p_c_m"][sl],
+                    kp["p_r_m"][sl],
+                    conf,
+                    seq.bone_lengths_m,
+                ),  # fmt: skip
+                use_shape=use_shape,
+            )
+        )
+        y.append(
+            targets(seq.rot_local[sl], seq.root_pos_m[sl], seq.contact[sl], kp["rot_cw"], kp["t_cw"], seq.fps)
+        )
+        rot_cam_root.append(kp["rot_cw"] @ seq.rot_local[sl, 0])
+        j_true.append(seq.j_true_m[sl])
+        bones.append(seq.bone_lengths_m)
+        contact.append(seq.contact[sl])
+    x_t = torch.from_numpy(np.stack(x))  # (B, T, N_INPUT)
+    trunk_conf = x_t[..., X_SLICES["trunk"]].unflatten(-1, (len(COCO_TRUNK9), -1))[..., -1]  # (B, T, 9)
+    return {
+        "x": x_t,
+        "y_true": torch.from_numpy(np.stack(y)),  # (B, T, N_OUTPUT)
+        "rot_camera_from_root": torch.from_numpy(np.stack(rot_cam_root).astype(np.float32)),  # (B, T, 3, 3)
+        "j_true_m": torch.from_numpy(np.stack(j_true)),  # (B, T, 24, 3)
+        "offsets_m": offsets_from_bone_lengths(torch.from_numpy(np.stack(bones).astype(np.float32)))[:, None],
+        "contact": torch.from_numpy(np.stack(contact).astype(np.float32)),  # (B, T, 2)
+        "trunk_seen": (trunk_conf > 0).any(-1),  # (B, T)
+    }
+
+
+def sample_batch(
+    rng: np.random.Generator, seqs: list[Sequence], cfg: TrainConfig, use_shape: bool
+) -> dict[str, torch.Tensor]:
+    """A training batch: random windows, conditions and extra dropouts (module docstring)."""
+    window = cfg.window_frames
+    weights = np.array([seq.n_frames - window + 1 for seq in seqs], dtype=np.float64)
+    names = sorted(cfg.condition_weights)
+    probs = np.array([cfg.condition_weights[c] for c in names])
+    items = []
+    for _ in range(cfg.batch_size):
+        seq = seqs[rng.choice(len(seqs), p=weights / weights.sum())]
+        start = int(rng.integers(0, seq.n_frames - window + 1))
+        available = [i for i, c in enumerate(names) if c in seq.kp]
+        p = probs[available] / probs[available].sum()
+        cond = names[available[rng.choice(len(available), p=p)]]
+        conf_mult = np.ones((window, 17))
+        if rng.random() < cfg.imu_only_prob:
+            conf_mult[:] = 0.0
+        elif rng.random() < cfg.extra_dropout_prob:
+            n = int(rng.uniform(*cfg.extra_dropout_s) * seq.fps)
+            begin = int(rng.integers(0, window))
+            conf_mult[begin : begin + n] = 0.0
+        items.append((seq, start, cond, conf_mult))
+    return _window_batch(items, window, use_shape)
+
+
+def validation_batches(
+    seqs: list[Sequence], cfg: TrainConfig, use_shape: bool
+) -> dict[str, dict[str, torch.Tensor]]:
+    """Fixed windows of the validation subjects per VAL_CONDITIONS (the same every evaluation)."""
+    window = cfg.window_frames
+    seqs = [s for s in seqs if s.n_frames >= window]
+    if not seqs:
+        return {}
+    rng = np.random.default_rng([cfg.seed, 999_999])
+    weights = np.array([s.n_frames - window + 1 for s in seqs], dtype=np.float64)
+    picks = [
+        (seqs[i], int(rng.integers(0, seqs[i].n_frames - window + 1)))
+        for i in rng.choice(len(seqs), size=cfg.val_windows, p=weights / weights.sum())
+    ]
+    out = {}
+    for cond in VAL_CONDITIONS:
+        items = [(s, start, cond, np.ones((window, 17))) for s, start in picks if cond in s.kp]
+        if items:
+            out[cond] = _window_batch(items, window, use_shape)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ training
+
+
+def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def evaluate(model: SiposeNet, batches: dict[str, dict[str, torch.Tensor]], fps: float) -> dict[str, float]:
+    """Per validation condition: loss, JPE (mm, root-relative) and TE (cm) of the final output."""
+    model.eval()
+    out: dict[str, float] = {}
+    for cond, batch in batches.items():
+        y, aux, _ = model(batch["x"])
+        loss, _ = sipose_loss(y, aux, batch, fps)
+        pos_m = forward_kinematics(_y_rot_local(y), batch["offsets_m"])  # (B, T, 24, 3)
+        jpe_mm = 1000.0 * (pos_m - batch["j_true_m"]).norm(dim=-1).mean()
+        half = torch.as_tensor(T_HALF_RANGE_M, dtype=y.dtype, device=y.device)
+        err = (y[..., Y_SLICES["root_pos"]] - batch["y_true"][..., Y_SLICES["root_pos"]]) * half
+        out[f"{cond}_loss"] = float(loss)
+        out[f"{cond}_jpe_mm"] = float(jpe_mm)
+        out[f"{cond}_te_cm"] = float(100.0 * err.norm(dim=-1).mean())
+    model.train()
+    return out
+
+
+def lr_at(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
+    """Linear warm-up, then cosine from lr to lr / 10 over the budget (steps or minutes) used up first."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = step / cfg.max_steps
+    if cfg.max_minutes > 0:
+        progress = max(progress, elapsed_s / (60.0 * cfg.max_minutes))
+    return cfg.lr * (0.1 + 0.45 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
+
+
+def save_checkpoint(path: Path, model: SiposeNet, opt: torch.optim.Optimizer, state: dict) -> None:
+    ckpt = model.checkpoint_dict() | {"optimizer": opt.state_dict()} | state
+    tmp = path.with_suffix(".tmp")
+    torch.save(ckpt, tmp)
+    tmp.replace(path)
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run a training; returns the final checkpoint's state (step, elapsed_s, last val metrics)."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else "cpu")
+    if cfg.device not in ("auto", "cpu"):
+        device = torch.device(cfg.device)
+    use_shape = bool(cfg.use_shape)
+    out_dir = Path(cfg.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / CKPT_NAME
+    data_hash = dataset_hash(Path(cfg.data))
+    train_seqs, val_seqs = load_dataset(Path(cfg.data), cfg.progress)
+    train_seqs = [s for s in train_seqs if s.n_frames >= cfg.window_frames]
+    if not train_seqs:
+        raise TrainError(
+            f"no training file in {cfg.data} has {cfg.window_frames} frames; lower --window-frames"
+        )
+    fps = train_seqs[0].fps
+    if any(s.fps != fps for s in train_seqs + val_seqs):
+        raise TrainError("the data set mixes frame rates; rebuild it")
+    val_batches = {k: to_device(v, device) for k, v in validation_batches(val_seqs, cfg, use_shape).items()}
+
+    model = SiposeNet(ModelConfig(n_embd=cfg.n_embd, n_hidden=cfg.n_hidden, use_shape=use_shape)).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
+    step, elapsed_before_s = 0, 0.0
+    if cfg.resume:
+        if not ckpt_path.is_file():
+            raise TrainError(f"--resume: {ckpt_path} does not exist")
+        ckpt = torch.load(ckpt_path, map_location=device, weights_only=True)
+        if ModelConfig.from_dict(ckpt["config"]) != model.config:
+            raise TrainError(f"--resume: {ckpt_path} has model config {ckpt['config']}, not {model.config}")
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        step, elapsed_before_s = int(ckpt["step"]), float(ckpt["elapsed_s"])
+    print(
+        f"{model.n_params() / 1e6:.2f} M parameters; {len(train_seqs)} train files "
+        f"({sum(s.n_frames for s in train_seqs)} frames), {len(val_seqs)} val files; device {device}"
+    )
+
+    def state(metrics: dict[str, float]) -> dict:
+        return {
+            "step": step,
+            "elapsed_s": elapsed_before_s + time.monotonic() - start_s,
+            "train_config": dataclasses.asdict(cfg),
+            "encoding": encoding_constants(),
+            "data_hash": data_hash,
+            "val": metrics,
+        }
+
+    start_s = time.monotonic()
+    metrics: dict[str, float] = {}
+    bar = tqdm(total=cfg.max_steps, initial=step, disable=not cfg.progress, desc="train")
+    model.train()
+    log_s = time.monotonic()
+    while step < cfg.max_steps:
+        elapsed_s = elapsed_before_s + time.monotonic() - start_s
+        if cfg.max_minutes > 0 and elapsed_s >= 60.0 * cfg.max_minutes:
+            break
+        for group in opt.param_groups:
+            group["lr"] = lr_at(cfg, step, elapsed_s)
+        batch = to_device(
+            sample_batch(np.random.default_rng([cfg.seed, step]), train_seqs, cfg, use_shape), device
+        )
+        y, aux, _ = model(batch["x"])
+        loss, parts = sipose_loss(y, aux, batch, fps)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        step += 1
+        bar.update(1)
+        if step % cfg.log_interval == 0:
+            bar.set_postfix(loss=f"{parts['total']:.3f}")
+            keys = ("refine_phi", "refine_t", "refine_dt", "j_imu", "j_vis", "trans_t")
+            ms = 1000.0 * (time.monotonic() - log_s) / cfg.log_interval
+            log_s = time.monotonic()
+            line = " ".join(f"{k} {parts[k]:.4f}" for k in keys)
+            tqdm.write(f"step {step} {ms:.0f} ms/step loss {parts['total']:.4f} {line}")
+        if val_batches and (step % cfg.eval_interval == 0):
+            metrics = evaluate(model, val_batches, fps)
+            tqdm.write(f"step {step} val " + " ".join(f"{k} {v:.2f}" for k, v in metrics.items()))
+        if step % cfg.ckpt_interval == 0:
+            save_checkpoint(ckpt_path, model, opt, state(metrics))
+    bar.close()
+    if val_batches:
+        metrics = evaluate(model, val_batches, fps)
+        print("final val " + " ".join(f"{k} {v:.2f}" for k, v in metrics.items()))
+    final = state(metrics)
+    save_checkpoint(ckpt_path, model, opt, final)
+    print(f"saved {ckpt_path} at step {step}")
+    return final
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """One --option per TrainConfig field, typed by its default (dicts and tuples as JSON)."""
+    for f in dataclasses.fields(TrainConfig):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(default, bool):
+            parser.add_argument(flag, type=_parse_bool, default=None, nargs="?", const=True, metavar="0|1")
+        elif isinstance(default, (dict, tuple)):
+            parser.add_argument(
+                flag, type=json.loads, default=None, metavar="JSON", help=f"default {default}"
+            )
+        else:
+            parser.add_argument(flag, type=type(default), default=None, help=f"default {default}")
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes"):
+        return True
+    if text.lower() in ("0", "false", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected 0 or 1, got {text!r}")
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    overrides = {}
+    for f in dataclasses.fields(TrainConfig):
+        value = getattr(args, f.name, None)
+        if value is not None:
+            overrides[f.name] = tuple(value) if isinstance(value, list) else value
+    cfg = TrainConfig(**overrides)
+    if set(cfg.condition_weights) - {"ideal", "noise5", "noise15", "stereo", "dropout"}:
+        raise TrainError(f"condition_weights has unknown conditions: {sorted(cfg.condition_weights)}")
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m models.train", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    cfg = config_from_args(parser.parse_args(argv))
+    try:
+        train(cfg)
+    except SiposeError as exc:
+        print(f"error: {exc}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

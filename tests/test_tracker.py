@@ -1,0 +1,159 @@
+"""The root tracker (edge.tracker) on synthetic trajectories with known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edge.tracker import RootTracker, TrackerError, TrackerSettings
+
+FPS = 60.0
+DT_S = 1.0 / FPS
+
+
+def _walk(n_frames: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A curved walk in the camera frame: position (T, 3), velocity (T, 3), acceleration (T, 3)."""
+    t = np.arange(n_frames) * DT_S
+    w = 2 * np.pi * 0.3
+    pos = np.stack([0.8 * np.sin(w * t), 0.05 * np.sin(4 * w * t), 4.0 + 0.6 * np.cos(w * t)], axis=1)
+    vel = np.stack([0.8 * w * np.cos(w * t), 0.2 * w * np.cos(4 * w * t), -0.6 * w * np.sin(w * t)], axis=1)
+    acc = np.stack(
+        [-0.8 * w**2 * np.sin(w * t), -0.8 * w**2 * np.sin(4 * w * t), -0.6 * w**2 * np.cos(w * t)], axis=1
+    )
+    return pos, vel, acc
+
+
+def _run(
+    tracker: RootTracker,
+    acc: np.ndarray,
+    t_net: np.ndarray,
+    dt_net: np.ndarray,
+    conf: np.ndarray,
+    contact: np.ndarray | None = None,
+    foot_vel: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    n = acc.shape[0]
+    contact = np.zeros((n, 2)) if contact is None else contact
+    out = np.empty((n, 3))
+    corrections = np.empty(n)
+    for i in range(n):
+        out[i] = tracker.update(
+            acc[i], t_net[i], dt_net[i], float(conf[i]), contact[i], DT_S,
+            None if foot_vel is None else foot_vel[i],
+        )  # fmt: skip
+        corrections[i] = tracker.last_pos_correction_m
+    return out, corrections
+
+
+def test_constant_velocity_is_recovered() -> None:
+    rng = np.random.default_rng(0)
+    n = 300
+    v_true = np.array([0.5, 0.0, -0.3])
+    pos = np.array([0.2, 0.9, 3.0]) + np.arange(n)[:, None] * DT_S * v_true
+    acc = rng.normal(0, 0.05, (n, 3))
+    t_net = pos + rng.normal(0, 0.03, (n, 3))
+    dt_net = v_true + rng.normal(0, 0.1, (n, 3))
+    tracker = RootTracker()
+    est, _ = _run(tracker, acc, t_net, dt_net, np.full(n, 0.9))
+    np.testing.assert_allclose(tracker.root_vel_camera_mps, v_true, atol=0.05)
+    err_cm = 100 * np.linalg.norm(est[60:] - pos[60:], axis=1)
+    assert err_cm.mean() < 2.0, err_cm.mean()
+    # the filter beats the raw network T it is given
+    assert err_cm.mean() < 100 * np.linalg.norm(t_net[60:] - pos[60:], axis=1).mean()
+
+
+def _dropout_scene(seed: int) -> dict[str, np.ndarray]:
+    """6 s: camera on for 2 s, out for 2 s (t_net garbage, conf 0), back for 2 s; dT biased in dropout."""
+    rng = np.random.default_rng(seed)
+    n = int(6 * FPS)
+    pos, vel, acc_true = _walk(n, rng)
+    out = np.zeros(n, dtype=bool)
+    out[int(2 * FPS) : int(4 * FPS)] = True
+    acc = acc_true + np.array([0.05, -0.03, 0.04]) + rng.normal(0, 0.1, (n, 3))
+    t_net = pos + rng.normal(0, 0.03, (n, 3))
+    t_net[out] = pos[out] + np.array([0.5, -0.3, 1.0])  # what a network guesses without the camera
+    dt_net = vel + rng.normal(0, 0.1, (n, 3))
+    dt_net[out] += np.array([0.08, 0.0, -0.1])  # the IMU-only velocity is biased
+    conf = np.where(out, 0.0, 0.85)
+    return {"pos": pos, "acc": acc, "t_net": t_net, "dt_net": dt_net, "conf": conf, "out": out}
+
+
+def test_two_second_dropout_is_carried_with_bounded_drift() -> None:
+    scene = _dropout_scene(1)
+    tracker = RootTracker()
+    tracker.reset(scene["pos"][0])
+    est, _ = _run(tracker, scene["acc"], scene["t_net"], scene["dt_net"], scene["conf"])
+    err_cm = 100 * np.linalg.norm(est - scene["pos"], axis=1)
+    out = scene["out"]
+    # the dT bias of 0.13 m/s over 2 s alone would be 26 cm: the filter stays at or under that
+    assert err_cm[out].max() < 30.0, err_cm[out].max()
+    assert err_cm[out].mean() < 15.0, err_cm[out].mean()
+    # the garbage T of the dropout (more than 1 m off) never reached the state
+    assert err_cm.max() < 30.0
+
+
+def test_camera_return_converges_without_a_jump() -> None:
+    scene = _dropout_scene(2)
+    settings = TrackerSettings()
+    tracker = RootTracker(settings)
+    tracker.reset(scene["pos"][0])
+    est, corrections = _run(tracker, scene["acc"], scene["t_net"], scene["dt_net"], scene["conf"])
+    back = int(4 * FPS)
+    err_cm = 100 * np.linalg.norm(est - scene["pos"], axis=1)
+    assert err_cm[back - 1] > 5.0  # there is something to converge back from
+    # no frame's T correction exceeds the per-frame limit
+    limit_m = settings.max_correction_mps * DT_S
+    assert corrections.max() <= limit_m + 1e-12
+    # the estimate's per-frame step never departs from the true step by more than the limit plus noise
+    step_err_m = np.linalg.norm(np.diff(est - scene["pos"], axis=0), axis=1)
+    assert step_err_m[back - 1 :].max() < limit_m + 0.01
+    # and it converges back within a second
+    assert err_cm[back + int(FPS) :].mean() < 3.0, err_cm[back + int(FPS) :].mean()
+
+
+def test_foot_contact_corrects_a_biased_velocity() -> None:
+    rng = np.random.default_rng(3)
+    n = 240
+    v_true = np.array([0.6, 0.0, 0.2])
+    pos = np.array([0.0, 0.9, 3.0]) + np.arange(n)[:, None] * DT_S * v_true
+    acc = rng.normal(0, 0.05, (n, 3))
+    dt_net = v_true + np.array([0.3, 0.0, -0.2])  # a biased network dT
+    conf = np.zeros(n)  # camera out: only velocity information
+    contact = np.tile([1.0, 0.0], (n, 1))
+    foot_vel = np.stack([-v_true, np.zeros(3)])[None].repeat(n, axis=0)  # the planted left foot
+    plain = RootTracker()
+    plain.reset(pos[0], v_true)
+    est_plain, _ = _run(plain, acc, pos, np.tile(dt_net, (n, 1)), conf)
+    with_contact = RootTracker()
+    with_contact.reset(pos[0], v_true)
+    est_contact, _ = _run(with_contact, acc, pos, np.tile(dt_net, (n, 1)), conf, contact, foot_vel)
+    err_plain = np.linalg.norm(est_plain[-1] - pos[-1])
+    err_contact = np.linalg.norm(est_contact[-1] - pos[-1])
+    assert err_contact < 0.3 * err_plain, (err_contact, err_plain)
+
+
+def test_low_confidence_weighs_t_less() -> None:
+    def first_step(conf: float) -> float:
+        tracker = RootTracker()
+        tracker.reset(np.zeros(3))
+        est = tracker.update(np.zeros(3), np.array([0.01, 0, 0]), np.zeros(3), conf, np.zeros(2), DT_S)
+        return float(est[0])
+
+    assert 0 < first_step(0.2) < first_step(0.9)
+    assert first_step(0.0) == 0.0  # dropout: no update at all
+
+
+def test_bad_settings_and_inputs_are_refused() -> None:
+    with pytest.raises(TrackerError, match="pos_noise_m"):
+        TrackerSettings(pos_noise_m=0.0)
+    with pytest.raises(TrackerError, match="acc_noise_mps2"):
+        TrackerSettings(acc_noise_mps2=-1.0)
+    with pytest.raises(TrackerError, match="return_gain"):
+        TrackerSettings(return_gain=0.5)
+    tracker = RootTracker()
+    with pytest.raises(TrackerError, match="dt_s"):
+        tracker.update(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.zeros(2), 0.0)
+    with pytest.raises(TrackerError, match="t_net"):
+        tracker.update(np.zeros(3), np.array([np.nan, 0, 0]), np.zeros(3), 1.0, np.zeros(2), DT_S)
+    with pytest.raises(TrackerError, match="contact_prob"):
+        tracker.update(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.zeros(3), DT_S)
