@@ -34,11 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
     groups = parser.add_subparsers(dest="group", metavar="COMMAND")
     groups.required = True
     # Each command group adds its own subparsers; later issues add theirs here.
-    from edge import cli_bench, cli_dataset, cli_eval, cli_pods, demo
+    from edge import cli_bench, cli_dataset, cli_eval, cli_pods, cli_train, demo
 
     demo.register(groups)
     cli_pods.register(groups)
     cli_dataset.register(groups)
+    cli_train.register(groups)
     cli_eval.register(groups)
     cli_bench.register(groups)
     return parser

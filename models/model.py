@@ -6,7 +6,8 @@ any causal temporal model works; onnxruntime's dynamic int8 quantises the LSTM o
     TransNet   9 trunk keypoints of p_C (PE) + conf          -> T, dT (initial, camera frame)
     IENet      pelvis-frame IMU (6D rotations, PE of acc)    -> J_IMU (24 x 3, root frame, m)
     KENet      p_R normalised (PE) + conf                    -> J_VIS (24 x 3, root frame, m)
-    FusionNet  J_IMU, J_VIS, conf, shape, T, dT (PE), IMU    -> y (pose 6D, T, dT, contact logits)
+    FusionNet  J_IMU, J_VIS, conf, shape, T, dT (PE), IMU    -> y (pose 6D, T, dT, contact logits);
+                                                                T, dT as corrections to TransNet's
     RefineNet  FusionNet's y, conf, shape                    -> y = y_fusion + a residual
 
 Inputs and outputs are encoded by edge.fusion.encoding (x (B, T, N_INPUT) -> y (B, T, N_OUTPUT)). Deviation
@@ -172,6 +173,11 @@ class SiposeNet(nn.Module):
         )
         y_fusion, h, c = self.fusion(fusion_in, hc[6], hc[7])  # (B, T, N_OUTPUT)
         out_state += [h, c]
+        # FusionNet's T and dT are corrections to TransNet's (a residual: T is mostly the trunk's position)
+        root = slice(Y_SLICES["root_pos"].start, Y_SLICES["root_vel"].stop)
+        y_fusion = torch.cat(
+            [y_fusion[..., : root.start], y_fusion[..., root] + t_init, y_fusion[..., root.stop :]], dim=-1
+        )
         delta, h, c = self.refine(torch.cat([y_fusion, conf, shape], dim=-1), hc[8], hc[9])
         out_state += [h, c]
         y = y_fusion + delta

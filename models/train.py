@@ -75,7 +75,7 @@ class TrainConfig:
     use_shape: int = 1  # 0: the no_shape ablation (mean body in, true body in the FK loss)
     # data
     window_frames: int = 180  # 3 s at 60 Hz
-    batch_size: int = 16
+    batch_size: int = 32  # about 0.6 s a step on 2 CPU threads: about 2500 steps in 25 min
     condition_weights: dict[str, float] = field(
         default_factory=lambda: {
             "stereo": 0.35,
