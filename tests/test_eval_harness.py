@@ -148,7 +148,8 @@ def test_report_layout_and_nulls(report: dict) -> None:
     assert any("no PVE" in note for note in report["notes"])
     for block in report["conditions"].values():
         rows = block["methods"]
-        assert set(rows) == {"camera_only", "imu_dead_reckoning", "rest_pose"}
+        # The baselines always; the fusion methods too where the shipped models are present.
+        assert {"camera_only", "imu_dead_reckoning", "rest_pose"} <= set(rows) <= set(METHODS)
         for row in rows.values():
             assert set(row) == {*METRIC_KEYS, "frames"}
             assert row["frames"] == 90

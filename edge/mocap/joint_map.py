@@ -118,7 +118,11 @@ CGSPEED_DAZ = _sided(
             "Head": "head"},
 )  # fmt: skip
 
+# sipose's own BVH (edge.mocap.bvh_write): the body model's joint names, metres, the subject's bone lengths.
+SIPOSE = _table({name: name for name in JOINT_NAMES})
+
 CONVERSIONS: dict[str, dict[str, Source]] = {
+    "sipose": SIPOSE,
     "cgspeed_mb": CGSPEED_MB,
     "cgspeed_daz": CGSPEED_DAZ,
     "cgspeed_3dsmax": CGSPEED_3DSMAX,
@@ -138,11 +142,11 @@ TPOSE_FRAME0_CONVERSIONS: frozenset[str] = frozenset({"cgspeed_mb", "cgspeed_daz
 
 # Metres per file unit. CMU ASF unit: `:units length 0.45` = 1/0.45 inch = 0.056444 m (CMU FAQ).
 CMU_UNIT_M = 2.54 / 100.0 / 0.45
-UNIT_M: dict[str, float] = {"cgspeed_mb": CMU_UNIT_M, "cmu_asf": CMU_UNIT_M, "cgspeed_3dsmax": CMU_UNIT_M,
+UNIT_M: dict[str, float] = {"sipose": 1.0, "cgspeed_mb": CMU_UNIT_M, "cmu_asf": CMU_UNIT_M, "cgspeed_3dsmax": CMU_UNIT_M,
                             "cgspeed_daz": 0.01}  # fmt: skip
 
 # Bone lengths are the captured subject's own (the Daz files are all one fixed figure).
-SUBJECTS_OWN_SHAPE: frozenset[str] = frozenset({"cgspeed_mb", "cmu_asf", "cgspeed_3dsmax"})
+SUBJECTS_OWN_SHAPE: frozenset[str] = frozenset({"sipose", "cgspeed_mb", "cmu_asf", "cgspeed_3dsmax"})
 
 # Any other rig: candidate names per joint, normalised by `normalize_name`, best first. The left side
 # is written out; right-side candidates are derived by `_mirror_alias`.

@@ -102,6 +102,7 @@ class SimPod:
         delay_prob: float = 0.0,
         i2c_error_prob: float = 0.0,
         disconnect_after_s: float | None = None,
+        boot_at_ns: int | None = None,
         truth_log: Path | str | None = None,
         seed: int | None = None,
         bootloader_dir: Path | str | None = None,
@@ -128,6 +129,7 @@ class SimPod:
         self._args += ["--i2c-error-prob", repr(_probability("i2c_error_prob", i2c_error_prob))]
         optional: dict[str, object | None] = {
             "--disconnect-after-s": disconnect_after_s,
+            "--boot-at-ns": boot_at_ns,  # CLOCK_MONOTONIC = time.monotonic_ns() here
             "--truth-log": self.truth_log,
             "--seed": seed,
             "--bootloader-dir": bootloader_dir,

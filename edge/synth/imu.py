@@ -431,18 +431,29 @@ def _quantise(value: np.ndarray, lsb: float) -> np.ndarray:
     return np.round(value / lsb) * lsb
 
 
-def _measure_pod_sim(
+@dataclass(frozen=True)
+class PodRawStreams:
+    """Raw IMU samples of the six pods for one motion, as their chips would deliver them.
+
+    The motion is padded with a still pre-roll (`pre_frames`, the calibration pose = the first frame)
+    and a short still tail; `t_frames_s` are the motion frames' times on the raw clock. Each pod's world
+    is Z up with its own random heading: pod-world = rot_pod_from_model @ model-world.
+    """
+
+    raws: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # per site (t_s (N,), gyr_rps (N, 3), acc_mps2)
+    rot_pod_from_model: np.ndarray  # (6, 3, 3)
+    t_frames_s: np.ndarray  # (T,)
+    pre_frames: int
+
+
+def pod_raw_streams(
     rng: np.random.Generator,
     rot_ws_true: np.ndarray,
     acc_true_mps2: np.ndarray,
     fps: float,
     settings: ImuSynthSettings,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Raw IMU samples through pod-sim, calibrated back into the model world and resampled to `fps`."""
-    try:
-        binary = require_binary()
-    except SimulatorError as exc:
-        raise ImuSynthError(str(exc)) from None
+) -> PodRawStreams:
+    """Raw gyro/accel of each site (IMU noise, residual gyro bias, accel bias, the chip's LSBs)."""
     n_frames = rot_ws_true.shape[0]
     pre_frames = round(settings.calibration_still_s * fps)
     post_frames = max(2, round(0.1 * fps))  # so the last motion frame lies inside the reports
@@ -474,6 +485,31 @@ def _measure_pod_sim(
             f_mps2 = _quantise(f_mps2, STANDARD_GRAVITY_MPS2 / ACC_LSB_PER_G)
             gyr_rps = _quantise(gyr_rps, math.radians(1.0 / GYR_LSB_PER_DPS))
         raws.append((t_raw_s, gyr_rps, f_mps2))
+    return PodRawStreams(raws, rot_pod_from_model, t_frames_s, pre_frames)
+
+
+def write_raw_csv(path: Path, t_s: np.ndarray, gyr_rps: np.ndarray, acc_mps2: np.ndarray) -> Path:
+    """One pod's raw samples in pod-sim's raw CSV format (`--raw` offline, `--motion FILE` live)."""
+    table = np.column_stack([t_s, gyr_rps, acc_mps2])
+    np.savetxt(path, table, delimiter=",", header=RAW_CSV_HEADER, comments="", fmt="%.9g")
+    return Path(path)
+
+
+def _measure_pod_sim(
+    rng: np.random.Generator,
+    rot_ws_true: np.ndarray,
+    acc_true_mps2: np.ndarray,
+    fps: float,
+    settings: ImuSynthSettings,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Raw IMU samples through pod-sim, calibrated back into the model world and resampled to `fps`."""
+    try:
+        binary = require_binary()
+    except SimulatorError as exc:
+        raise ImuSynthError(str(exc)) from None
+    n_frames = rot_ws_true.shape[0]
+    streams = pod_raw_streams(rng, rot_ws_true, acc_true_mps2, fps, settings)
+    raws, t_frames_s = streams.raws, streams.t_frames_s
     reports = _run_pod_sim(binary, raws, settings.report_rate_hz)
 
     rot_ws = np.empty((n_frames, N_SITES, 3, 3))
@@ -509,8 +545,7 @@ def _run_pod_sim(
         procs = []
         for s, (t_raw_s, gyr_rps, acc_mps2) in enumerate(raws):
             raw_csv, out_bin = Path(tmp) / f"site{s}.csv", Path(tmp) / f"site{s}.bin"
-            table = np.column_stack([t_raw_s, gyr_rps, acc_mps2])
-            np.savetxt(raw_csv, table, delimiter=",", header=RAW_CSV_HEADER, comments="", fmt="%.9g")
+            write_raw_csv(raw_csv, t_raw_s, gyr_rps, acc_mps2)
             cmd = [str(binary), "--raw", str(raw_csv), "--offline", "--out", str(out_bin),
                    "--report-rate-hz", str(report_rate_hz)]  # fmt: skip
             procs.append(

@@ -18,6 +18,8 @@ real-time options:
   --delay-prob P            probability of a ~20 ms burst delay before a report (default 0)
   --i2c-error-prob P        probability an IMU FIFO read is not acknowledged on I2C (default 0)
   --disconnect-after-s S    drop the host connection once, S s after it connected
+  --boot-at-ns NS           boot (pod clock and IMU start) at CLOCK_MONOTONIC NS, so several
+                            simulated pods replaying one body's motion start together
   --truth-log FILE          append seq,t_pod_us,t_host_ns for every generated sample report
   --seed N                  seed of noise, bias and faults (default: from the serial)
   --bootloader-dir DIR      act as the RP2 ROM bootloader drive in DIR on REBOOT_BOOTLOADER
@@ -65,6 +67,8 @@ pub struct Options {
     pub i2c_error_prob: f64,
     /// Seconds after connecting to drop the connection once.
     pub disconnect_after_s: Option<f64>,
+    /// CLOCK_MONOTONIC time (ns) of the first boot; None = at once.
+    pub boot_at_ns: Option<u64>,
     /// Truth log path.
     pub truth_log: Option<PathBuf>,
     /// Seed for noise, bias and faults.
@@ -198,6 +202,7 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
         delay_prob: 0.0,
         i2c_error_prob: 0.0,
         disconnect_after_s: None,
+        boot_at_ns: None,
         truth_log: None,
         seed: 0,
         bootloader_dir: None,
@@ -230,6 +235,7 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
             "--delay-prob" => "--delay-prob",
             "--i2c-error-prob" => "--i2c-error-prob",
             "--disconnect-after-s" => "--disconnect-after-s",
+            "--boot-at-ns" => "--boot-at-ns",
             "--truth-log" => "--truth-log",
             "--seed" => "--seed",
             "--bootloader-dir" => "--bootloader-dir",
@@ -295,6 +301,9 @@ pub fn parse(args: &[String]) -> Result<Options, ArgError> {
                 }
                 o.disconnect_after_s = Some(s);
             }
+            "--boot-at-ns" => {
+                o.boot_at_ns = Some(parse_num(name, v, "nanoseconds (CLOCK_MONOTONIC)")?)
+            }
             "--truth-log" => o.truth_log = Some(PathBuf::from(v)),
             "--seed" => seed = Some(parse_num(name, v, "an unsigned integer")?),
             "--bootloader-dir" => o.bootloader_dir = Some(PathBuf::from(v)),
@@ -354,7 +363,7 @@ mod tests {
         let o = parse(&args(
             "--port 0 --serial 00000000DEADBEEF --location left-forearm --motion still --clock-ppm 100 \
              --jitter-us 500 --drop-prob 0.01 --corrupt-prob 0.02 --delay-prob 0.03 --disconnect-after-s 2.5 \
-             --truth-log t.csv --seed 9 --bootloader-dir /tmp/d --fw-version 1.2.3",
+             --boot-at-ns 123456789 --truth-log t.csv --seed 9 --bootloader-dir /tmp/d --fw-version 1.2.3",
         ))
         .unwrap();
         assert_eq!(o.port, Some(0));
@@ -367,6 +376,7 @@ mod tests {
             (0.01, 0.02, 0.03)
         );
         assert_eq!(o.disconnect_after_s, Some(2.5));
+        assert_eq!(o.boot_at_ns, Some(123_456_789));
         assert_eq!(o.seed, 9);
         assert_eq!(o.fw_version, [1, 2, 3]);
         let off = parse(&args(

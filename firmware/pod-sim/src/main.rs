@@ -158,6 +158,13 @@ fn run_realtime(o: &Options) -> Result<(), SimError> {
     let port = link.port();
     println!("LISTENING {port}");
     let _ = std::io::stdout().flush();
+    if let Some(boot_ns) = o.boot_at_ns {
+        // Listening already (the host may connect), but the pod's clock and IMU start only now.
+        let now_ns = pod_sim::clock::monotonic_ns();
+        if boot_ns > now_ns {
+            std::thread::sleep(std::time::Duration::from_nanos(boot_ns - now_ns));
+        }
+    }
     let mut disconnect_done = false;
     loop {
         match session
