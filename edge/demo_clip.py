@@ -84,7 +84,8 @@ def make_demo_clip(bvh: Path, seconds: float, out: Path = DEMO_CLIP_PATH, start_
     first = int(round(start_s * motion.fps))
     last = first + int(round(seconds * motion.fps))
     if last > motion.n_frames:
-        raise DemoClipError(f"{bvh} has {motion.n_frames / motion.fps:.1f} s, fewer than {start_s + seconds} s")
+        have_s = motion.n_frames / motion.fps
+        raise DemoClipError(f"{bvh} has {have_s:.1f} s, fewer than {start_s + seconds} s")
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
         out,
@@ -94,13 +95,14 @@ def make_demo_clip(bvh: Path, seconds: float, out: Path = DEMO_CLIP_PATH, start_
         quat_local_wxyz=matrix_to_quat(motion.rot_local[first:last]).astype(np.float32),
         root_pos_m=motion.root_pos_m[first:last].astype(np.float32),
         bone_lengths_m=motion.shape.bone_lengths_m.astype(np.float32),
-        source=np.str_(f"CMU Graphics Lab mocap, trial {motion.name} ({motion.source}), frames {first}-{last}"),
+        source=np.str_(f"CMU Graphics Lab mocap, trial {motion.name} ({motion.source}), frames {first}-{last}"),  # noqa: E501
     )
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    raw = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=raw)
     parser.add_argument("--bvh", type=Path, required=True)
     parser.add_argument("--seconds", type=float, default=12.0)
     parser.add_argument("--start-s", type=float, default=0.0)

@@ -83,7 +83,8 @@ def motion_rows(rot_local: np.ndarray, root_pos_m: np.ndarray) -> np.ndarray:
     """(T, 3 + 3 * 24) channel values: root position (m), then Z X Y Euler degrees per joint."""
     n = rot_local.shape[0]
     order = _file_order()
-    euler_deg = Rotation.from_matrix(rot_local[:, order].reshape(-1, 3, 3)).as_euler(EULER_ORDER, degrees=True)
+    rot = Rotation.from_matrix(rot_local[:, order].reshape(-1, 3, 3))
+    euler_deg = rot.as_euler(EULER_ORDER, degrees=True)
     return np.concatenate([root_pos_m, euler_deg.reshape(n, 3 * N_JOINTS)], axis=1)
 
 

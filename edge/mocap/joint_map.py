@@ -142,8 +142,8 @@ TPOSE_FRAME0_CONVERSIONS: frozenset[str] = frozenset({"cgspeed_mb", "cgspeed_daz
 
 # Metres per file unit. CMU ASF unit: `:units length 0.45` = 1/0.45 inch = 0.056444 m (CMU FAQ).
 CMU_UNIT_M = 2.54 / 100.0 / 0.45
-UNIT_M: dict[str, float] = {"sipose": 1.0, "cgspeed_mb": CMU_UNIT_M, "cmu_asf": CMU_UNIT_M, "cgspeed_3dsmax": CMU_UNIT_M,
-                            "cgspeed_daz": 0.01}  # fmt: skip
+UNIT_M: dict[str, float] = {"sipose": 1.0, "cgspeed_mb": CMU_UNIT_M, "cmu_asf": CMU_UNIT_M,
+                            "cgspeed_3dsmax": CMU_UNIT_M, "cgspeed_daz": 0.01}  # fmt: skip
 
 # Bone lengths are the captured subject's own (the Daz files are all one fixed figure).
 SUBJECTS_OWN_SHAPE: frozenset[str] = frozenset({"sipose", "cgspeed_mb", "cmu_asf", "cgspeed_3dsmax"})
