@@ -9,7 +9,7 @@ Report (JSON):
   default) steps after `n_warmup`, fed the encoded frames of the replayed sequence in order (the state
   carries as it does live); torch: `SiposeNet.step` in eager mode, 1 thread, under inference_mode, from the
   artifact's NAME.pt, when torch (the `train` extra) is importable, else null.
-- pipeline_fps: frames per second of the live per-frame path (edge.eval.fusion_methods.FusionPipeline:
+- pipeline_fps: frames per second of the live per-frame path (edge.fusion.step.FusionPipeline:
   encode, int8 step, decode, FK of the feet, tracker) over a replayed synthesised sequence: IMU and stereo
   keypoints from edge.eval.synthesis on a BVH (`bvh`) or, by default, a synthetic walk.
 - peak_rss_mb: the process's peak resident memory (resource.getrusage) BEFORE torch is imported, i.e. what
@@ -137,11 +137,12 @@ def _torch_step_us(pt_path: Path, x: np.ndarray, settings: BenchSettings) -> dic
 
 def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
     """Measure everything in the module docstring; returns the report dict."""
-    from edge.eval.fusion_methods import FusionPipeline, frame_at, frame_inputs
+    from edge.eval.fusion_methods import frame_at, frame_inputs
     from edge.eval.harness import _inputs_for
     from edge.eval.synthesis import SynthSettings, synthesize_session, truncate_motion
     from edge.fusion.encoding import encode
     from edge.fusion.inference import FusionModel, model_files
+    from edge.fusion.step import FusionPipeline
 
     files = model_files(settings.model_name, settings.model_dir)
     if not files.int8_onnx.is_file():

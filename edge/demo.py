@@ -1,207 +1,380 @@
-"""`sipose demo`: the kit's main job on simulated hardware, with nothing to plug in and nothing to download.
+"""`sipose demo`: the whole kit on simulated hardware, with nothing to plug in and nothing to download.
 
-Six pod simulators (the firmware's own pod-core on the host, each with its own clock error and link
-jitter) stream to the pod manager through the same transport, decoder and clock fit as real pods. The
-demo ticks at the camera rate (60 Hz), resamples every pod to each tick, unplugs one pod halfway through
-and plugs it back in, and at the end prints what a user would check first: samples delivered, gaps, the
-clock fit against the simulators' true sample times, and how often a tick had all six pods. It writes
-the 60 Hz IMU stream and a JSON summary to `--out`.
+A short real motion bundled with the package (edge.demo_clip) becomes a capture session
+(edge.synth.scene): six pod simulators (`pod-sim`, the firmware's own pod-core, each with its own clock
+error and link jitter, all booted at one instant) replay the raw gyro/accel of their body sites, and a
+simulated stereo camera (an OAK-D preset) delivers 2D keypoint detections at 60 Hz with a 2 s dropout
+in the middle of the clip. The runtime side is the real one: the pod manager (transport, decoder, clock
+fit, resampling), the stereo lift (edge.perception.stage), the calibration session (heading reference,
+held T-pose found by the T-pose detector, camera alignment and body shape), the live pipeline
+(edge.pipeline: the shipped int8 fusion model and the root tracker), the UDP pose stream, and a BVH of the
+output. One pod's USB link drops once mid-clip and re-attaches.
 
-This is the pods stage of the pipeline (DESIGN.md's data flow); the later stages plug in behind it.
+It prints frames, camera dropouts carried, end-to-end latency (last input in -> pose out) p50/p99, pod
+health, and the accuracy against the clip's ground truth; writes `poses.bvh`, `preview.png` (top view of
+the estimated and true root paths, skeleton snapshots) and `summary.json` to `--out`.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from edge.body.fk import forward_kinematics
+from edge.body.shape import BodyShape
+from edge.calibration.imu import PodWindow
+from edge.calibration.session import Capture, calibrate_capture
+from edge.calibration.tpose import TPoseDetector, TPoseState
+from edge.camera.source import StereoCalibration, StereoKeypoints
+from edge.demo_clip import DemoClip, load_demo_clip
+from edge.errors import SiposeError
+from edge.eval import metrics
+from edge.fusion.step import FusionPipeline
+from edge.mocap.bvh_write import BvhWriter
+from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
+from edge.perception.stage import LiftedKeypoints, lift_detections
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
-from edge.pods.protocol import BodyLocation
-from edge.pods.simulator import SimPod, default_location, default_serial, read_truth_log
+from edge.pods.simulator import SimPod, default_location, default_serial
+from edge.synth.imu import write_raw_csv
+from edge.synth.scene import Scene, build_scene
 
 TICK_HZ = 60.0
-# A tick is resampled this long after its time, so the pod sample after it has arrived (5 ms at 200 Hz
+# A tick is processed this long after its time, so the pod sample after it has arrived (5 ms at 200 Hz
 # plus link jitter); this is the pods' share of the pipeline's latency.
-RESAMPLE_LAG_S = 0.012
+RESAMPLE_LAG_S = 0.008
+CAMERA_LATENCY_S = 0.004  # the camera's detections of a frame arrive this long after its capture
 # Per-pod clock errors (ppm) and link jitter: what cheap crystals and USB scheduling do to real pods.
 CLOCK_PPM = (-80.0, -35.0, 0.0, 25.0, 60.0, 100.0)
 JITTER_US = 500.0
-UNPLUGGED_S = 1.0
-WARMUP_S = 2.0  # the clock fit needs a moment before its drift estimate settles
+BOOT_DELAY_S = 1.0  # the simulators are started, then all boot at one instant this much later
+SEED = 2026
+PIPELINE_SETTINGS = PipelineSettings(tick_hz=TICK_HZ)
 
 
-@dataclass(frozen=True)
-class PodSummary:
-    serial: str
-    location: str
-    clock_ppm_true: float
-    clock_ppm_fit: float
-    samples: int
-    missing_samples: int
-    reconnects: int
-    clock_error_max_ms: float | None
-    clock_error_p99_ms: float | None
+class DemoError(SiposeError):
+    """The demo could not run (simulator missing, model missing, calibration refused)."""
 
 
 def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = groups.add_parser("demo", help="run the kit on simulated pods (no hardware, no download)")
+    p = groups.add_parser("demo", help="run the whole kit on simulated pods and camera (no hardware)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
-    p.add_argument("--seconds", type=float, default=10.0, help="how long to capture (default 10)")
+    p.add_argument(
+        "--seconds", type=float, default=12.0, help="seconds of the bundled clip (4-12, default 12)"
+    )
+    p.add_argument("--udp", default=DEFAULT_ADDRESS, help=f"pose stream address (default {DEFAULT_ADDRESS})")
     p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from edge.cli import CliError
 
-    if not args.seconds >= 4.0:
-        raise CliError(f"--seconds {args.seconds} is too short: at least 4 s (warm-up, unplug, re-attach)")
-    out_dir: Path = args.out
-    out_dir.mkdir(parents=True, exist_ok=True)
-    result = run_demo(out_dir, args.seconds)
+    if not 4.0 <= args.seconds <= 12.0:
+        raise CliError(f"--seconds {args.seconds}: the bundled clip gives 4 to 12 s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    result = run_demo(args.out, args.seconds, udp_address=args.udp)
     print(format_summary(result))
     return 0
 
 
-def run_demo(out_dir: Path, seconds: float) -> dict:
-    truth_dir = out_dir / "truth"
-    truth_dir.mkdir(exist_ok=True)
+def _truncate(clip: DemoClip, seconds: float) -> DemoClip:
+    n = min(clip.n_frames, int(round(seconds * clip.fps)))
+    return DemoClip(clip.name, clip.subject, clip.fps, clip.rot_local[:n], clip.root_pos_m[:n], clip.shape,
+                    clip.source)  # fmt: skip
+
+
+class SimCamera:
+    """The simulated stereo camera and on-camera detector: frame k's detections are handed over at
+    boot + t_k + CAMERA_LATENCY_S, lifted by the runtime's perception stage, into the mailbox."""
+
+    def __init__(self, scene: Scene, boot_s: float, mailbox: KeypointMailbox) -> None:
+        self.scene, self.boot_s, self.mailbox = scene, boot_s, mailbox
+        self.calibration = StereoCalibration.from_rig(scene.rig)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-camera", daemon=True)
+
+    def start(self) -> SimCamera:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        obs = self.scene.obs
+        for k, t_s in enumerate(self.scene.t_s):
+            t_capture_s = self.boot_s + float(t_s)
+            delay_s = t_capture_s + CAMERA_LATENCY_S - time.monotonic()
+            if delay_s > 0 and self._stop.wait(delay_s):
+                return
+            detections = StereoKeypoints(
+                t_capture_s, obs.p2d_l_px[k], obs.conf_l[k], obs.p2d_r_px[k], obs.conf_r[k]
+            )
+            self.mailbox.put(lift_detections(detections, self.calibration))
+
+
+@dataclass
+class _Collected:
+    """What the calibration session needs, per tick until the T-pose is found (pod worlds, camera frame)."""
+
+    t_s: list[float]
+    quat: list[np.ndarray]
+    acc: list[np.ndarray]
+    p_c_m: list[np.ndarray]
+    conf: list[np.ndarray]
+
+    def window(self, t0_s: float, t1_s: float) -> PodWindow:
+        t = np.array(self.t_s)
+        keep = (t >= t0_s) & (t <= t1_s)
+        return PodWindow(t[keep], np.array(self.quat)[keep], np.array(self.acc)[keep])
+
+
+def run_demo(
+    out_dir: Path, seconds: float, udp_address: str = DEFAULT_ADDRESS, model_dir: Path | None = None
+) -> dict:
+    from edge.eval.fusion_methods import FUSION_MODEL_NAME
+    from edge.fusion.inference import FusionModel, FusionModelError
+
+    try:
+        model = FusionModel.load(FUSION_MODEL_NAME, precision="int8", model_dir=model_dir)
+    except FusionModelError as exc:
+        raise DemoError(f"the shipped fusion model is not usable: {exc}") from None
+    clip = _truncate(load_demo_clip(), seconds)
+    rng = np.random.default_rng(SEED)
+    scene = build_scene(clip, rng)
+    pods_dir = out_dir / "pods"
+    pods_dir.mkdir(parents=True, exist_ok=True)
+    boot_ns = time.monotonic_ns() + int(BOOT_DELAY_S * 1e9)
+    boot_s = boot_ns * 1e-9
+    clip_start_s, clip_end_s = scene.window("clip")
+    link_drop_s = clip_start_s + 0.3 * (clip_end_s - clip_start_s)
+
     sims: list[SimPod] = []
+    mailbox = KeypointMailbox()
+    camera = SimCamera(scene, boot_s, mailbox)
     try:
         for i, ppm in enumerate(CLOCK_PPM):
-            serial = default_serial(i)
-            truth_log = truth_dir / f"truth-{serial}.csv"
-            sim = SimPod(serial, default_location(i), clock_ppm=ppm, jitter_us=JITTER_US, truth_log=truth_log)
+            t_raw, gyr, acc = scene.streams.raws[i]
+            csv = write_raw_csv(pods_dir / f"raw-{i}.csv", t_raw, gyr, acc)
+            # One pod's link drops once mid-clip (the host connects before the boot, so + BOOT_DELAY_S).
+            drop_after_s = link_drop_s + BOOT_DELAY_S if i == 3 else None
+            sim = SimPod(
+                default_serial(i), default_location(i), motion=csv, clock_ppm=ppm, jitter_us=JITTER_US,
+                boot_at_ns=boot_ns, disconnect_after_s=drop_after_s,
+            )  # fmt: skip
             sims.append(sim.start())
-        unplugged = sims[-1]  # the right lower leg
         settings = ManagerSettings(urls=tuple(sim.url for sim in sims), scan_usb=False)
         with PodManager(settings, PodLocations()) as manager:
-            if not manager.wait_for_pods(len(sims), timeout_s=5.0):
-                raise RuntimeError("the simulated pods did not attach within 5 s")
-            ticks = capture(manager, seconds, unplugged)
+            if not manager.wait_for_pods(len(sims), timeout_s=5.0 + BOOT_DELAY_S):
+                raise DemoError("the simulated pods did not attach within 6 s")
+            camera.start()
+            result = _capture(manager, mailbox, scene, boot_s, model, out_dir, udp_address)
             stats = manager.stats()
-            histories = {serial: manager.history(serial) for serial in stats}
     finally:
+        camera.stop()
         for sim in sims:
             sim.stop()
-
-    write_ticks_csv(out_dir / "imu_60hz.csv", ticks)
-    pods = []
-    for sim, ppm in zip(sims, CLOCK_PPM, strict=True):
-        s = stats[sim.serial]
-        errors_ms = None
-        if sim is not unplugged:  # its truth log restarts its seq after the re-plug
-            errors_ms = clock_errors_ms(histories[sim.serial], read_truth_log(sim.truth_log))
-        pods.append(
-            PodSummary(
-                serial=sim.serial,
-                location=s.location.name.lower(),
-                clock_ppm_true=ppm,
-                # The fit's drift is host time per pod time; the pod clock's own error is its negative.
-                clock_ppm_fit=-s.clock_drift_ppm,
-                samples=s.samples,
-                missing_samples=s.missing_samples + s.reboot_missing_samples_est,
-                reconnects=s.reconnects + s.reboots,
-                clock_error_max_ms=None if errors_ms is None else float(np.max(errors_ms)),
-                clock_error_p99_ms=None if errors_ms is None else float(np.percentile(errors_ms, 99)),
-            )
-        )
-    valid = np.array([tick["valid"] for tick in ticks])  # (T, 6)
-    result = {
-        "seconds": seconds,
-        "ticks": len(ticks),
-        "tick_hz": TICK_HZ,
-        "ticks_all_pods": int(np.sum(valid.all(axis=1))),
-        "ticks_missing_pod": int(np.sum(~valid.all(axis=1))),
-        "unplugged": {"serial": unplugged.serial, "seconds": UNPLUGGED_S},
-        "pods": [pod.__dict__ for pod in pods],
-        "imu_csv": str(out_dir / "imu_60hz.csv"),
-    }
+    result["pods"] = [
+        {"serial": s.serial, "location": s.location.name.lower(), "samples": s.samples,
+         "missing_samples": s.missing_samples, "bad_reports": s.bad_reports, "reconnects": s.reconnects,
+         "clock_ppm_fit": -s.clock_drift_ppm}
+        for s in stats.values()
+    ]  # fmt: skip
+    result["keypoint_frames"] = {"received": mailbox.received, "dropped_unused": mailbox.dropped_unused}
     (out_dir / "summary.json").write_text(json.dumps(result, indent=2))
     return result
 
 
-def capture(manager: PodManager, seconds: float, unplugged: SimPod) -> list[dict]:
-    """Tick at 60 Hz for `seconds`, resampling all pods to each tick; unplug one pod halfway."""
-    locations = list(BodyLocation)[1:]
-    period_s = 1.0 / TICK_HZ
-    t_start = time.monotonic()
-    unplug_at, replug_at = t_start + seconds / 2, t_start + seconds / 2 + UNPLUGGED_S
-    ticks = []
-    next_tick = t_start + period_s
-    while next_tick < t_start + seconds:
-        time.sleep(max(0.0, next_tick + RESAMPLE_LAG_S - time.monotonic()))
-        if unplug_at is not None and next_tick >= unplug_at:
-            unplugged.kill()
-            unplug_at = None
-        if replug_at is not None and next_tick >= replug_at:
-            unplugged.restart()
-            replug_at = None
-        resampled = manager.samples_at(np.array([next_tick]))
-        row = {"t_s": next_tick - t_start, "valid": [], "quat": [], "acc": []}
-        for location in locations:
-            r = resampled.get(location)
-            ok = bool(r is not None and r.valid[0])
-            row["valid"].append(ok)
-            row["quat"].append(r.quat_world_from_sensor[0].tolist() if ok else [float("nan")] * 4)
-            row["acc"].append(r.acc_world_mps2[0].tolist() if ok else [float("nan")] * 3)
-        ticks.append(row)
-        next_tick += period_s
-    return ticks
+def _capture(manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path, udp_address: str) -> dict:
+    """Tick at the camera frames: collect until the T-pose calibrates, then run the pipeline."""
+    detector = TPoseDetector()
+    collected = _Collected([], [], [], [], [])
+    pipeline: Pipeline | None = None
+    calibration_info: dict = {}
+    est_rot, est_root, est_frame, latency_ms = [], [], [], []
+    udp = UdpPoseSender(udp_address)
+    bvh: BvhWriter | None = None
+    try:
+        for k, t_raw_s in enumerate(scene.t_s):
+            t_tick_s = boot_s + float(t_raw_s)
+            time.sleep(max(0.0, t_tick_s + RESAMPLE_LAG_S - time.monotonic()))
+            ticks = manager.tick(t_tick_s)
+            keypoints, arrived_s = mailbox.for_tick(t_tick_s, PIPELINE_SETTINGS)
+            if pipeline is None:
+                quat = np.full((6, 4), np.nan)
+                acc = np.full((6, 3), np.nan)
+                for i, location in enumerate(SITE_LOCATIONS):
+                    tick = ticks.get(location)
+                    if tick is not None and tick.resampled.valid[0]:
+                        quat[i], acc[i] = (
+                            tick.resampled.quat_world_from_sensor[0],
+                            tick.resampled.acc_world_mps2[0],
+                        )
+                kp = keypoints if keypoints is not None else LiftedKeypoints.unseen(t_tick_s)
+                # Every tick, a pod without a sample there as NaN (the calibration drops and counts those).
+                collected.t_s.append(float(t_raw_s))
+                collected.quat.append(quat)
+                collected.acc.append(acc)
+                collected.p_c_m.append(kp.p_c_m)
+                collected.conf.append(kp.conf)
+                status = detector.update(float(t_raw_s), kp.p_c_m, kp.conf)
+                if status.state is TPoseState.READY:
+                    pipeline, calibration_info = _calibrate(collected, scene, model)
+                    pipeline.sinks.append(udp)
+                    bvh = BvhWriter(out_dir / "poses.bvh", pipeline.shape, TICK_HZ)
+                continue
+            pose = pipeline.step(t_tick_s, ticks, keypoints, arrived_s)
+            if pose is None:
+                continue
+            bvh.write(pose.rot_local, pose.root_pos_m)  # type: ignore[union-attr]
+            est_frame.append(k)
+            est_rot.append(pose.rot_local)
+            est_root.append(pose.root_pos_m)
+            latency_ms.append(pose.latency_ms)
+    finally:
+        udp.close()
+        if bvh is not None:
+            bvh.close()
+    if pipeline is None:
+        raise DemoError(f"the T-pose was never detected: {status.message()}")
+    estimate = (np.array(est_frame), np.array(est_rot), np.array(est_root), np.array(latency_ms))
+    return _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
 
 
-def clock_errors_ms(history, truth_t_host_ns: dict[int, int]) -> np.ndarray:
-    """|fitted - true| host time of every sample after the warm-up, in ms."""
-    seqs = [i for i, seq in enumerate(history.seq.tolist()) if seq in truth_t_host_ns]
-    t_true_s = np.array([truth_t_host_ns[int(history.seq[i])] * 1e-9 for i in seqs])
-    t_fit_s = history.t_host_s[seqs]
-    keep = t_true_s >= t_true_s[0] + WARMUP_S
-    return np.abs(t_fit_s[keep] - t_true_s[keep]) * 1e3
+def _calibrate(collected: _Collected, scene: Scene, model) -> tuple[Pipeline, dict]:
+    ref0_s, ref1_s = scene.window("reference")
+    capture = Capture(
+        reference=collected.window(ref0_s + 0.2, ref1_s),
+        pods=collected.window(-np.inf, np.inf),
+        t_s=np.array(collected.t_s),
+        p_c_m=np.array(collected.p_c_m),
+        conf=np.array(collected.conf),
+    )
+    try:
+        session = calibrate_capture(capture, "demo")
+    except SiposeError as exc:
+        raise DemoError(f"calibration refused: {exc}") from None
+    cal = session.calibration
+    use_shape = bool((model.meta.get("model_config") or {}).get("use_shape", True))
+    fusion = FusionPipeline(model, BodyShape(cal.bone_lengths_m), use_shape)
+    fusion.reset()
+    truth_bones = scene.shape.bone_lengths_m
+    info = {
+        "tpose_detected_at_s": session.detected_at_s,
+        "bone_length_error_mm_mean": float(1e3 * np.mean(np.abs(cal.bone_lengths_m - truth_bones))),
+        "residuals": cal.residuals,
+    }
+    return Pipeline(cal, fusion, PIPELINE_SETTINGS), info
 
 
-def write_ticks_csv(path: Path, ticks: list[dict]) -> None:
-    locations = [loc.name.lower() for loc in list(BodyLocation)[1:]]
-    header = ["t_s"]
-    for name in locations:
-        header += [f"{name}_valid", *(f"{name}_q{c}" for c in "wxyz")]
-        header += [f"{name}_acc_{c}_mps2" for c in "xyz"]
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(header)
-        for tick in ticks:
-            row = [f"{tick['t_s']:.6f}"]
-            for ok, quat, acc in zip(tick["valid"], tick["quat"], tick["acc"], strict=True):
-                row += [int(ok), *(f"{v:.6f}" for v in quat), *(f"{v:.4f}" for v in acc)]
-            writer.writerow(row)
+def _score(
+    scene, pipeline, calibration_info, frames, rot, root, latency_ms, dropout_flags, udp, out_dir
+) -> dict:
+    """Accuracy against the scene's truth over the clip (the calibrated world is the scene's, up to the
+    calibration's own error: the origin is the floor below the T-pose pelvis, +Z its facing)."""
+    in_clip = scene.phase[frames] == "clip"
+    f = frames[in_clip]
+    rot_true, root_true = scene.rot_local[f], scene.root_pos_m[f]
+    # The calibrated world's origin is the floor below the T-pose pelvis; the scene's is the same point.
+    jpe = metrics.jpe_mm(rot[in_clip], rot_true, scene.shape)
+    te_err_cm = 100.0 * np.linalg.norm(root[in_clip] - root_true, axis=-1)
+    dropout = scene.camera_dropout[f]
+    result = {
+        "clip": {"frames": int(in_clip.sum()), "fps": TICK_HZ},
+        "calibration": calibration_info,
+        "frames": int(len(frames)),
+        "camera_dropout_frames_carried": int(np.sum(dropout)),
+        "camera_missing_ticks": pipeline.counters.camera_missing_ticks,
+        "latency_ms": {
+            "p50": float(np.percentile(latency_ms, 50)),
+            "p99": float(np.percentile(latency_ms, 99)),
+        },
+        "accuracy": {
+            "jpe_mm": jpe,
+            "angle_deg": metrics.angle_deg(rot[in_clip], rot_true),
+            "sip_deg": metrics.sip_deg(rot[in_clip], rot_true),
+            "te_cm": float(np.mean(te_err_cm)),
+            "te_cm_camera": float(np.mean(te_err_cm[~dropout])) if np.any(~dropout) else None,
+            "te_cm_dropout": float(np.mean(te_err_cm[dropout])) if np.any(dropout) else None,
+        },
+        "pipeline": pipeline.counters.__dict__,
+        "udp": {"sent": udp.stats.sent, "dropped": udp.stats.dropped},
+        "bvh": str(out_dir / "poses.bvh"),
+        "preview": str(
+            write_preview(out_dir / "preview.png", scene, f, rot[in_clip], root[in_clip], pipeline.shape)
+        ),
+    }
+    return result
+
+
+def write_preview(
+    path: Path, scene: Scene, frames: np.ndarray, rot: np.ndarray, root: np.ndarray, shape
+) -> Path:
+    """Top view of the true (green) and estimated (orange) root paths; five skeleton snapshots (front)."""
+    import cv2
+
+    h, w = 480, 1200
+    img = np.full((h, w, 3), 255, np.uint8)
+    true_root = scene.root_pos_m[frames][:, [0, 2]]
+    est_root = root[:, [0, 2]]
+    both = np.concatenate([true_root, est_root])
+    lo, span = both.min(0) - 0.25, max(float(np.ptp(both, 0).max()) + 0.5, 1.0)
+    to_px = lambda p: (40 + (p - lo) / span * 400).astype(np.int32)  # noqa: E731
+    cv2.rectangle(img, (40, 40), (440, 440), (200, 200, 200), 1)
+    for pts, color in ((true_root, (60, 160, 60)), (est_root, (0, 130, 255))):
+        cv2.polylines(img, [to_px(pts).reshape(-1, 1, 2)], False, color, 2, cv2.LINE_AA)
+    dropped = scene.camera_dropout[frames]
+    for p in to_px(est_root[dropped]):
+        cv2.circle(img, tuple(int(v) for v in p), 2, (0, 0, 220), -1)
+    cv2.putText(img, "top view: truth (green), sipose (orange), camera dropout (red)", (40, 25),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    from edge.body.skeleton import PARENTS
+
+    picks = np.linspace(0, len(frames) - 1, 5).astype(int)
+    for n, i in enumerate(picks):
+        cx = 520 + n * 140
+        true_pos = forward_kinematics(scene.rot_local[frames[i]][None], scene.shape)[0][0]
+        est_pos = forward_kinematics(rot[i][None], shape)[0][0]
+        for pos, color in ((true_pos, (60, 160, 60)), (est_pos, (0, 130, 255))):
+            px = np.stack([cx + 110 * pos[:, 0], 300 - 110 * pos[:, 1]], -1).astype(int)
+            for j in range(1, len(PARENTS)):
+                cv2.line(img, tuple(px[j]), tuple(px[PARENTS[j]]), color, 2, cv2.LINE_AA)
+        cv2.putText(img, f"t={frames[i] / scene.fps:.1f}s", (cx - 30, 420), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    cv2.imwrite(str(path), img)
+    return path
 
 
 def format_summary(result: dict) -> str:
+    acc, lat, cal = result["accuracy"], result["latency_ms"], result["calibration"]
+    te_cam = acc["te_cm_camera"]
+    te_drop = acc["te_cm_dropout"]
     lines = [
-        f"sipose demo: six simulated pods, {result['seconds']:g} s, resampled to {result['tick_hz']:g} Hz",
-        f"{'location':<16} {'serial':<16} {'ppm true':>8} {'ppm fit':>8} {'samples':>8} {'missing':>8} "
-        f"{'re-att':>6} {'clock err max/p99 ms':>21}",
+        f"sipose demo: six simulated pods + a simulated OAK-D, {result['clip']['frames'] / TICK_HZ:.1f} s "
+        "of real mocap",
+        f"calibration: T-pose found at {cal['tpose_detected_at_s']:.1f} s, bone lengths within "
+        f"{cal['bone_length_error_mm_mean']:.1f} mm (mean)",
+        f"frames: {result['frames']} poses, {result['camera_dropout_frames_carried']} carried through the "
+        "camera dropout",
+        f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms",
+        f"accuracy: JPE {acc['jpe_mm']:.1f} mm, SIP {acc['sip_deg']:.1f} deg, "
+        f"angle {acc['angle_deg']:.1f} deg, "
+        f"TE {acc['te_cm']:.1f} cm (camera {te_cam:.1f} cm, dropout {te_drop:.1f} cm)",
+        "pods: "
+        + ", ".join(
+            f"{p['location']} {p['samples']} samples, {p['missing_samples']} missing, "
+            f"{p['reconnects']} re-attach"
+            for p in result["pods"]
+        ),  # fmt: skip
+        f"wrote {result['bvh']}, {result['preview']} and summary.json; "
+        f"UDP poses sent: {result['udp']['sent']}",
     ]
-    for pod in result["pods"]:
-        err = (
-            f"{pod['clock_error_max_ms']:.3f} / {pod['clock_error_p99_ms']:.3f}"
-            if pod["clock_error_max_ms"] is not None
-            else "(unplugged pod)"
-        )
-        lines.append(
-            f"{pod['location']:<16} {pod['serial']:<16} {pod['clock_ppm_true']:>8.1f} "
-            f"{pod['clock_ppm_fit']:>8.1f} {pod['samples']:>8} {pod['missing_samples']:>8} "
-            f"{pod['reconnects']:>6} {err:>21}"
-        )
-    lines.append(
-        f"ticks: {result['ticks']}, all six pods at {result['ticks_all_pods']}, a pod missing at "
-        f"{result['ticks_missing_pod']} (the {result['unplugged']['seconds']:g} s unplug of "
-        f"{result['unplugged']['serial']} and its re-attach)"
-    )
-    lines.append(f"wrote {result['imu_csv']} and summary.json")
     return "\n".join(lines)

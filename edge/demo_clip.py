@@ -95,7 +95,9 @@ def make_demo_clip(bvh: Path, seconds: float, out: Path = DEMO_CLIP_PATH, start_
         quat_local_wxyz=matrix_to_quat(motion.rot_local[first:last]).astype(np.float32),
         root_pos_m=motion.root_pos_m[first:last].astype(np.float32),
         bone_lengths_m=motion.shape.bone_lengths_m.astype(np.float32),
-        source=np.str_(f"CMU Graphics Lab mocap, trial {motion.name} ({motion.source}), frames {first}-{last}"),  # noqa: E501
+        source=np.str_(
+            f"CMU Graphics Lab mocap, trial {motion.name} ({motion.source}), frames {first}-{last}"
+        ),  # noqa: E501
     )
     return out
 

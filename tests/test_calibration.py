@@ -29,6 +29,7 @@ from edge.calibration.imu import (
     nominal_rot_bone_from_sensor,
     window_stats,
 )
+from edge.calibration.session import calibrate_capture
 from edge.calibration.store import (
     CalibrationStoreError,
     calibration_path,
@@ -38,7 +39,7 @@ from edge.calibration.store import (
 )
 from edge.calibration.tpose import TPoseDetector, TPoseState, tpose_violation
 from edge.cli import CliError
-from edge.cli_calibrate import calibrate_capture, register, simulate_capture
+from edge.cli_calibrate import register, simulate_capture
 from edge.mocap.retarget import load_motion
 from edge.paths import shared_data_dir
 from edge.synth.imu import ROT_ZUP_FROM_YUP, SENSOR_SITES, central_difference_acc, sensor_points_world_m

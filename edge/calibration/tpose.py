@@ -163,8 +163,13 @@ class TPoseDetector:
         """Per-keypoint median over the window (17, 3) and the number of frames it saw each in (17,)."""
         p = np.stack(self._p_m)  # (W, 17, 3)
         count = np.sum(np.isfinite(p[..., 0]), axis=0)  # (17,)
-        p = np.where(count[None, :, None] > 0, p, 0.0)  # never an all-NaN median
-        return np.nanmedian(p, axis=0), count
+        # NaN-aware median by sorting (NaNs sort last): np.nanmedian takes ~10 ms a frame here.
+        ordered = np.sort(p, axis=0)
+        lo = np.maximum(count - 1, 0) // 2
+        hi = np.maximum(count, 1) // 2
+        pick = lambda i: np.take_along_axis(ordered, np.broadcast_to(i[None, :, None], (1, 17, 3)), axis=0)[0]  # noqa: E731
+        median = 0.5 * (pick(lo) + pick(hi))
+        return np.where(count[:, None] > 0, median, 0.0), count
 
     def update(self, t_s: float, p_c_m: np.ndarray, conf: np.ndarray) -> TPoseStatus:
         """One frame: time (s), lifted keypoints (17, 3) in the camera frame, confidences (17,)."""

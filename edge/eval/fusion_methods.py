@@ -29,16 +29,15 @@ from pathlib import Path
 import numpy as np
 
 from edge.body.fk import forward_kinematics
-from edge.body.shape import MEAN_BODY, BodyShape
-from edge.body.skeleton import COCO_TRUNK9, FOOT_JOINTS, IMU_SITE_ORDER
+from edge.body.shape import MEAN_BODY
+from edge.body.skeleton import FOOT_JOINTS
 from edge.eval.methods import NEEDS_IMU, NEEDS_KEYPOINTS, EvalInputs, MethodError, Prediction, register_method
+from edge.fusion.step import CONTACT_THRESHOLD, PELVIS, TRUNK, FusionPipeline
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
 
 FUSION_MODEL_NAME = "sipose_fusion"
 NO_SHAPE_MODEL_NAME = "sipose_fusion_noshape"
-CONTACT_THRESHOLD = 0.5  # contact_prob above this is reported as contact
-PELVIS = IMU_SITE_ORDER.index("pelvis")
-TRUNK = list(COCO_TRUNK9)
+__all__ = ["CONTACT_THRESHOLD", "PELVIS", "TRUNK", "FusionPipeline"]  # re-exported: the live step
 
 
 @dataclass(frozen=True)
@@ -140,62 +139,6 @@ def run_fusion(
             foot_vel_mps[t],
         )
     return SequenceResult(out.rot_local, root_cam, out.root_pos_camera_m, out.contact_prob)
-
-
-class FusionPipeline:
-    """The live per-frame path: encode -> model.step -> decode -> FK of the feet -> tracker, one frame a call.
-
-    `run_fusion` gives the same numbers over a whole sequence (tested); this is what `sipose bench` times.
-    """
-
-    def __init__(
-        self,
-        model,
-        shape: BodyShape,
-        use_shape: bool = True,
-        tracker_settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS,
-    ) -> None:
-        self.model = model
-        self.use_shape = use_shape
-        self.shape = shape if use_shape else MEAN_BODY
-        self.tracker = RootTracker(tracker_settings)
-        self._feet_prev_camera_m: np.ndarray | None = None
-
-    def reset(
-        self, root_pos_camera_m: np.ndarray | None = None, root_vel_camera_mps: np.ndarray | None = None
-    ) -> None:
-        """A new sequence: zero the network state, restart the tracker (from a known root state if given)."""
-        self.model.reset()
-        self.tracker.reset(root_pos_camera_m, root_vel_camera_mps)
-        self._feet_prev_camera_m = None
-
-    def step(self, frame, dt_s: float):
-        """One frame (edge.fusion.encoding.FrameInputs without leading dims) -> (FrameOutputs, root (3,))."""
-        from edge.fusion.encoding import decode, encode
-
-        y = self.model.step(encode(frame, use_shape=self.use_shape))  # (N_OUTPUT,)
-        rot_world_from_root = np.asarray(frame.imu_rot_world_from_bone)[PELVIS]
-        out = decode(y, rot_world_from_root)
-        rot_cw = np.asarray(frame.rot_camera_from_world, dtype=np.float64)
-        pos_rel_m, _ = forward_kinematics(out.rot_local[None], self.shape)  # (1, 24, 3)
-        feet_cam_m = pos_rel_m[0, list(FOOT_JOINTS)] @ rot_cw.T  # (2, 3)
-        if self._feet_prev_camera_m is None:
-            foot_vel_mps = np.zeros_like(feet_cam_m)
-        else:
-            foot_vel_mps = (feet_cam_m - self._feet_prev_camera_m) / dt_s
-        self._feet_prev_camera_m = feet_cam_m
-        acc_cam = rot_cw @ np.asarray(frame.imu_acc_world_mps2, dtype=np.float64)[PELVIS]
-        conf_mean = float(np.mean(np.asarray(frame.conf, dtype=np.float64)[TRUNK]))
-        root_cam_m = self.tracker.update(
-            acc_cam,
-            out.root_pos_camera_m,
-            out.root_vel_camera_mps,
-            conf_mean,
-            out.contact_prob,
-            dt_s,
-            foot_vel_mps,
-        )
-        return out, root_cam_m
 
 
 @dataclass

@@ -137,6 +137,14 @@ class LatestSample:
 
 
 @dataclass(frozen=True)
+class TickSample:
+    """One pod at one tick: its samples resampled there (M = 1), and when the sample after it arrived."""
+
+    resampled: Resampled
+    arrived_s: float | None  # None: no sample after the tick yet (the tick is early, or the pod is gone)
+
+
+@dataclass(frozen=True)
 class PodHistory:
     """Every buffered sample of one pod, oldest first (N of them)."""
 
@@ -177,14 +185,16 @@ class _Ring:
     def last_t_host_s(self) -> float | None:
         return float(self.t_host_s[self._next - 1]) if self.count else None
 
-    def history(self) -> PodHistory:
-        start = (self._next - self.count) % self.capacity
-        order = (start + np.arange(self.count)) % self.capacity
+    def history(self, last_n: int | None = None) -> PodHistory:
+        """The buffered samples, oldest first; `last_n` only the newest ones (cheap, for a live tick)."""
+        n = self.count if last_n is None else min(self.count, max(0, last_n))
+        start = (self._next - n) % self.capacity
+        order = (start + np.arange(n)) % self.capacity
         t_host_s = self.t_host_s[order]
         # A clock refit after a reboot can put a new sample a hair before the last old one; keep the
         # series strictly increasing for the resampler by dropping such samples from the view.
-        keep = np.ones(self.count, dtype=bool)
-        if self.count > 1:
+        keep = np.ones(n, dtype=bool)
+        if n > 1:
             keep[1:] = t_host_s[1:] > np.maximum.accumulate(t_host_s)[:-1]
         order = order[keep]
         series = PodSeries(
@@ -411,6 +421,25 @@ class PodManager:
             if location is BodyLocation.UNASSIGNED:
                 continue
             out[location] = resample(self.history(serial).series, t_host_s, self.settings.max_gap_s)
+        return out
+
+    def tick(self, t_host_s: float, recent_s: float = 1.0) -> dict[BodyLocation, TickSample]:
+        """Every located pod resampled at one host time, from its newest `recent_s` of samples only (the
+        live pipeline's per-frame call), with the host time the first sample after `t_host_s` arrived."""
+        last_n = int(recent_s * self.settings.max_report_rate_hz) + 2
+        t = np.array([t_host_s])
+        out: dict[BodyLocation, TickSample] = {}
+        with self._pods_lock:
+            states = list(self._pods.values())
+        for state in states:
+            location = self._location(state)
+            if location is BodyLocation.UNASSIGNED:
+                continue
+            with state.lock:
+                history = state.ring.history(last_n)
+            after = np.searchsorted(history.t_host_s, t_host_s, side="left")
+            arrived_s = float(history.t_receive_s[after]) if after < history.t_host_s.size else None
+            out[location] = TickSample(resample(history.series, t, self.settings.max_gap_s), arrived_s)
         return out
 
     # --- reader threads --------------------------------------------------------------------------------
