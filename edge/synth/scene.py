@@ -56,7 +56,7 @@ class SceneSettings:
 
 @dataclass(frozen=True)
 class Scene:
-    """The session per frame (T at `fps`, on the pods' raw clock `t_s`): the truth and what the sensors see."""
+    """The session per frame (T at `fps`, pods' raw clock `t_s`): the truth and what the sensors see."""
 
     fps: float
     t_s: np.ndarray  # (T,) frame times on the pods' raw clock (0 = boot)
