@@ -34,7 +34,17 @@ def build_parser() -> argparse.ArgumentParser:
     groups = parser.add_subparsers(dest="group", metavar="COMMAND")
     groups.required = True
     # Each command group adds its own subparsers; later issues add theirs here.
-    from edge import cli_bench, cli_calibrate, cli_camera, cli_dataset, cli_eval, cli_pods, cli_train, demo
+    from edge import (
+        cli_bench,
+        cli_calibrate,
+        cli_camera,
+        cli_dataset,
+        cli_eval,
+        cli_pods,
+        cli_run,
+        cli_train,
+        demo,
+    )
 
     demo.register(groups)
     cli_pods.register(groups)
@@ -44,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_bench.register(groups)
     cli_camera.register(groups)
     cli_calibrate.register(groups)
+    cli_run.register(groups)
     return parser
 
 

@@ -21,16 +21,12 @@ import argparse
 import json
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from edge.body.fk import forward_kinematics
 from edge.body.shape import BodyShape
-from edge.calibration.imu import PodWindow
-from edge.calibration.session import Capture, calibrate_capture
-from edge.calibration.tpose import TPoseDetector, TPoseState
 from edge.camera.source import StereoCalibration, StereoKeypoints
 from edge.demo_clip import DemoClip, load_demo_clip
 from edge.errors import SiposeError
@@ -38,18 +34,19 @@ from edge.eval import metrics
 from edge.fusion.step import FusionPipeline
 from edge.mocap.bvh_write import BvhWriter
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
-from edge.perception.stage import LiftedKeypoints, lift_detections
-from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings
+from edge.perception.stage import lift_detections
+from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
+from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickLoopCounters, tick_loop
 from edge.synth.imu import write_raw_csv
 from edge.synth.scene import Scene, build_scene
 
 TICK_HZ = 60.0
 # A tick is processed this long after its time, so the pod sample after it has arrived (5 ms at 200 Hz
 # plus link jitter); this is the pods' share of the pipeline's latency.
-RESAMPLE_LAG_S = 0.008
+RESAMPLE_LAG_S = DEFAULT_LAG_S
 CAMERA_LATENCY_S = 0.004  # the camera's detections of a frame arrive this long after its capture
 # Per-pod clock errors (ppm) and link jitter: what cheap crystals and USB scheduling do to real pods.
 CLOCK_PPM = (-80.0, -35.0, 0.0, 25.0, 60.0, 100.0)
@@ -121,22 +118,6 @@ class SimCamera:
             self.mailbox.put(lift_detections(detections, self.calibration))
 
 
-@dataclass
-class _Collected:
-    """What the calibration session needs, per tick until the T-pose is found (pod worlds, camera frame)."""
-
-    t_s: list[float]
-    quat: list[np.ndarray]
-    acc: list[np.ndarray]
-    p_c_m: list[np.ndarray]
-    conf: list[np.ndarray]
-
-    def window(self, t0_s: float, t1_s: float) -> PodWindow:
-        t = np.array(self.t_s)
-        keep = (t >= t0_s) & (t <= t1_s)
-        return PodWindow(t[keep], np.array(self.quat)[keep], np.array(self.acc)[keep])
-
-
 def run_demo(
     out_dir: Path, seconds: float, udp_address: str = DEFAULT_ADDRESS, model_dir: Path | None = None
 ) -> dict:
@@ -194,48 +175,32 @@ def run_demo(
 
 
 def _capture(manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path, udp_address: str) -> dict:
-    """Tick at the camera frames: collect until the T-pose calibrates, then run the pipeline."""
-    detector = TPoseDetector()
-    collected = _Collected([], [], [], [], [])
+    """Tick at the camera frames: calibrate on the T-pose (edge.runner), then run the pipeline."""
+    ref0_s, ref1_s = scene.window("reference")
+    collector = CalibrationCollector("demo", (boot_s + ref0_s + 0.2, boot_s + ref1_s))
+    skips = TickLoopCounters()
     pipeline: Pipeline | None = None
     calibration_info: dict = {}
     est_rot, est_root, est_frame, latency_ms = [], [], [], []
     udp = UdpPoseSender(udp_address)
     bvh: BvhWriter | None = None
     try:
-        for k, t_raw_s in enumerate(scene.t_s):
-            t_tick_s = boot_s + float(t_raw_s)
-            time.sleep(max(0.0, t_tick_s + RESAMPLE_LAG_S - time.monotonic()))
-            ticks = manager.tick(t_tick_s)
-            keypoints, arrived_s = mailbox.for_tick(t_tick_s, PIPELINE_SETTINGS)
+        loop = tick_loop(
+            manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips
+        )
+        for tick in loop:
             if pipeline is None:
-                quat = np.full((6, 4), np.nan)
-                acc = np.full((6, 3), np.nan)
-                for i, location in enumerate(SITE_LOCATIONS):
-                    tick = ticks.get(location)
-                    if tick is not None and tick.resampled.valid[0]:
-                        quat[i], acc[i] = (
-                            tick.resampled.quat_world_from_sensor[0],
-                            tick.resampled.acc_world_mps2[0],
-                        )
-                kp = keypoints if keypoints is not None else LiftedKeypoints.unseen(t_tick_s)
-                # Every tick, a pod without a sample there as NaN (the calibration drops and counts those).
-                collected.t_s.append(float(t_raw_s))
-                collected.quat.append(quat)
-                collected.acc.append(acc)
-                collected.p_c_m.append(kp.p_c_m)
-                collected.conf.append(kp.conf)
-                status = detector.update(float(t_raw_s), kp.p_c_m, kp.conf)
-                if status.state is TPoseState.READY:
-                    pipeline, calibration_info = _calibrate(collected, scene, model)
+                session = collector.add(tick)
+                if session is not None:
+                    pipeline, calibration_info = _start_pipeline(session, scene, model, boot_s)
                     pipeline.sinks.append(udp)
                     bvh = BvhWriter(out_dir / "poses.bvh", pipeline.shape, TICK_HZ)
                 continue
-            pose = pipeline.step(t_tick_s, ticks, keypoints, arrived_s)
+            pose = pipeline.step(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
             if pose is None:
                 continue
             bvh.write(pose.rot_local, pose.root_pos_m)  # type: ignore[union-attr]
-            est_frame.append(k)
+            est_frame.append(tick.index)
             est_rot.append(pose.rot_local)
             est_root.append(pose.root_pos_m)
             latency_ms.append(pose.latency_ms)
@@ -244,40 +209,32 @@ def _capture(manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path
         if bvh is not None:
             bvh.close()
     if pipeline is None:
-        raise DemoError(f"the T-pose was never detected: {status.message()}")
+        why = "; ".join(collector.refusals) or (
+            collector.status.message() if collector.status else "no ticks"
+        )
+        raise DemoError(f"the demo never calibrated: {why}")
     estimate = (np.array(est_frame), np.array(est_rot), np.array(est_root), np.array(latency_ms))
-    return _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
+    result = _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
+    result["ticks_skipped"] = skips.skipped  # behind real time (the calibration's fit, a busy CPU)
+    return result
 
 
-def _calibrate(collected: _Collected, scene: Scene, model) -> tuple[Pipeline, dict]:
-    ref0_s, ref1_s = scene.window("reference")
-    capture = Capture(
-        reference=collected.window(ref0_s + 0.2, ref1_s),
-        pods=collected.window(-np.inf, np.inf),
-        t_s=np.array(collected.t_s),
-        p_c_m=np.array(collected.p_c_m),
-        conf=np.array(collected.conf),
-    )
-    try:
-        session = calibrate_capture(capture, "demo")
-    except SiposeError as exc:
-        raise DemoError(f"calibration refused: {exc}") from None
+def _start_pipeline(session, scene: Scene, model, boot_s: float) -> tuple[Pipeline, dict]:
     cal = session.calibration
     use_shape = bool((model.meta.get("model_config") or {}).get("use_shape", True))
     fusion = FusionPipeline(model, BodyShape(cal.bone_lengths_m), use_shape)
     fusion.reset()
-    truth_bones = scene.shape.bone_lengths_m
     info = {
-        "tpose_detected_at_s": session.detected_at_s,
-        "bone_length_error_mm_mean": float(1e3 * np.mean(np.abs(cal.bone_lengths_m - truth_bones))),
+        "tpose_detected_at_s": session.detected_at_s - boot_s,
+        "bone_length_error_mm_mean": float(
+            1e3 * np.mean(np.abs(cal.bone_lengths_m - scene.shape.bone_lengths_m))
+        ),
         "residuals": cal.residuals,
     }
     return Pipeline(cal, fusion, PIPELINE_SETTINGS), info
 
 
-def _score(
-    scene, pipeline, calibration_info, frames, rot, root, latency_ms, dropout_flags, udp, out_dir
-) -> dict:
+def _score(scene, pipeline, calibration_info, frames, rot, root, latency_ms, udp, out_dir) -> dict:
     """Accuracy against the scene's truth over the clip (the calibrated world is the scene's, up to the
     calibration's own error: the origin is the floor below the T-pose pelvis, +Z its facing)."""
     in_clip = scene.phase[frames] == "clip"

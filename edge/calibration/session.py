@@ -66,11 +66,12 @@ def calibrate_capture(
         pods.quat_imu_from_sensor, pods.acc_imu_mps2, imu.rot_model_from_imu, imu.rot_sensor_from_bone
     )
     in_window = (capture.t_s >= t_start_s) & (capture.t_s <= t_end_s)
+    pelvis_ok = np.all(np.isfinite(rot_mb[:, 0]), axis=(-2, -1))  # a live pod may miss a tick (NaN)
     settings = DEFAULT_CAMERA_ALIGNMENT_SETTINGS
     if shape_prior is not None:
         settings = CameraAlignmentSettings(shape_fit=ShapeFitSettings(prior=shape_prior))
     camera = align_camera(
-        capture.p_c_m[in_window], capture.conf[in_window], mean_rotation(rot_mb[:, 0]), settings
+        capture.p_c_m[in_window], capture.conf[in_window], mean_rotation(rot_mb[pelvis_ok, 0]), settings
     )
     extra = {"tpose_detected_after_s": t_end_s - float(capture.t_s[0])}
     return SessionResult(make_calibration(subject, imu, camera, extra), t_end_s, t_start_s)

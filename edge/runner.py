@@ -1,0 +1,143 @@
+"""Running the live system on the host clock: the tick loop and the self-calibrating start.
+
+- `tick_loop`: at each tick time (the camera's frames, 60 Hz) wait until the pod sample after it has
+  arrived (`lag_s`), then hand out the pods resampled there and the keypoint frame that belongs to the
+  tick. A tick processed late (a busy CPU) still gets its own inputs: the pods keep seconds of samples and
+  the mailbox a second of frames; its latency shows it.
+- `CalibrationCollector`: the appliance needs no screen. From switch-on it keeps every tick's pod samples
+  (in the pods' own worlds) and lifted keypoints; the T-pose detector watches the keypoints, and when it
+  says ready, the calibration session (edge.calibration.session) runs on what was collected: the heading
+  reference window (the pods lying flat before they were strapped on), the held T-pose, the camera
+  alignment and the body shape. A refusal says why; collection goes on and a later hold is tried again.
+
+Used by `sipose demo` (simulated pods and camera) and `sipose run` (real devices).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.calibration import CalibrationRefused
+from edge.calibration.imu import PodWindow
+from edge.calibration.session import Capture, SessionResult, calibrate_capture
+from edge.calibration.tpose import TPoseDetector, TPoseState, TPoseStatus
+from edge.perception.stage import LiftedKeypoints
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings
+from edge.pods.manager import PodManager, TickSample
+from edge.pods.protocol import BodyLocation
+
+DEFAULT_LAG_S = 0.008  # 5 ms between 200 Hz samples plus link jitter: the pods' share of the latency
+
+
+@dataclass(frozen=True)
+class Tick:
+    index: int
+    t_s: float  # host clock
+    pods: dict[BodyLocation, TickSample]
+    keypoints: LiftedKeypoints | None
+    keypoints_arrived_s: float | None
+
+
+@dataclass
+class TickLoopCounters:
+    ticks: int = 0
+    skipped: int = 0  # ticks dropped because the loop was more than max_behind_s late
+
+
+def tick_loop(
+    manager: PodManager,
+    mailbox: KeypointMailbox,
+    tick_times_s: Iterable[float],
+    settings: PipelineSettings,
+    lag_s: float = DEFAULT_LAG_S,
+    max_behind_s: float = 0.25,
+    counters: TickLoopCounters | None = None,
+) -> Iterator[Tick]:
+    """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
+    `max_behind_s` overdue (the consumer spent that long, e.g. on the calibration) is skipped and counted:
+    a live system drops ticks rather than falling behind for good."""
+    counters = counters if counters is not None else TickLoopCounters()
+    for index, t_s in enumerate(tick_times_s):
+        late_s = time.monotonic() - (t_s + lag_s)
+        if late_s > max_behind_s:
+            counters.skipped += 1
+            continue
+        time.sleep(max(0.0, -late_s))
+        pods = manager.tick(t_s)
+        keypoints, arrived_s = mailbox.for_tick(t_s, settings)
+        counters.ticks += 1
+        yield Tick(index, t_s, pods, keypoints, arrived_s)
+
+
+def pod_samples(pods: dict[BodyLocation, TickSample]) -> tuple[np.ndarray, np.ndarray]:
+    """(quat (6, 4), acc (6, 3)) in IMU_SITE_ORDER, in the pods' own worlds; NaN for a pod without a value."""
+    quat, acc = np.full((len(SITE_LOCATIONS), 4), np.nan), np.full((len(SITE_LOCATIONS), 3), np.nan)
+    for i, location in enumerate(SITE_LOCATIONS):
+        tick = pods.get(location)
+        if tick is not None and bool(tick.resampled.valid[0]):
+            quat[i], acc[i] = tick.resampled.quat_world_from_sensor[0], tick.resampled.acc_world_mps2[0]
+    return quat, acc
+
+
+@dataclass
+class CalibrationCollector:
+    """Collect ticks until a held T-pose calibrates (see the module docstring).
+
+    `reference_window_s`: (start, end) tick times during which the pods lay flat as the heading
+    reference; None calibrates the headings from the T-pose and the nominal mountings (less exact).
+    `keep_s` bounds the memory: older ticks are forgotten (the reference window is kept).
+    """
+
+    subject: str
+    reference_window_s: tuple[float, float] | None
+    keep_s: float = 30.0
+    detector: TPoseDetector = field(default_factory=TPoseDetector)
+    status: TPoseStatus | None = None
+    refusals: list[str] = field(default_factory=list)
+    _t: list[float] = field(default_factory=list)
+    _quat: list[np.ndarray] = field(default_factory=list)
+    _acc: list[np.ndarray] = field(default_factory=list)
+    _p: list[np.ndarray] = field(default_factory=list)
+    _c: list[np.ndarray] = field(default_factory=list)
+    _reference: PodWindow | None = None
+
+    def _window(self, t0_s: float, t1_s: float) -> PodWindow:
+        t = np.array(self._t)
+        keep = (t >= t0_s) & (t <= t1_s)
+        return PodWindow(t[keep], np.array(self._quat)[keep], np.array(self._acc)[keep])
+
+    def add(self, tick: Tick) -> SessionResult | None:
+        """One tick; the session's result once a T-pose calibrated, else None."""
+        quat, acc = pod_samples(tick.pods)
+        kp = tick.keypoints if tick.keypoints is not None else LiftedKeypoints.unseen(tick.t_s)
+        self._t.append(tick.t_s)
+        self._quat.append(quat)
+        self._acc.append(acc)
+        self._p.append(kp.p_c_m)
+        self._c.append(kp.conf)
+        ref = self.reference_window_s
+        if ref is not None and self._reference is None and tick.t_s > ref[1]:
+            self._reference = self._window(*ref)
+        while self._t and self._t[0] < tick.t_s - self.keep_s:
+            for values in (self._t, self._quat, self._acc, self._p, self._c):
+                values.pop(0)
+        self.status = self.detector.update(tick.t_s, kp.p_c_m, kp.conf)
+        if self.status.state is not TPoseState.READY:
+            return None
+        capture = Capture(
+            reference=self._reference,  # type: ignore[arg-type]
+            pods=self._window(-np.inf, np.inf),
+            t_s=np.array(self._t),
+            p_c_m=np.array(self._p),
+            conf=np.array(self._c),
+        )
+        try:
+            return calibrate_capture(capture, self.subject, use_reference=self._reference is not None)
+        except CalibrationRefused as exc:
+            self.refusals.append(str(exc))
+            self.detector.reset()
+            return None
