@@ -7,7 +7,7 @@ Config (JSON; every key optional, defaults below):
      "camera": "oakd://",                  camera URL (edge.camera), or keypoints://FILE.npz (recorded 2D
                                            keypoints, replayed in real time, no detector)
      "detector": "blazepose",              2D keypoint detector (edge.perception.detector)
-     "reference_s": 2.0,                   after the six pods attach they lie flat this long (heading reference)
+     "reference_s": 2.0,                   once the six pods attach they lie flat this long (heading ref.)
      "udp": "127.0.0.1:9763",              pose stream (edge/output/FORMAT.md); null = off
      "vmc": null,                          VMC/OSC address, e.g. "127.0.0.1:39539"; null = off
      "model": "sipose_fusion",             fusion model name (edge.paths.model_dir())
