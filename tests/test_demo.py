@@ -1,43 +1,55 @@
-"""`sipose demo` end to end: the real console script, six real pod-sim processes, the real manager."""
+"""`sipose demo` end to end: the real console script, six pod-sim processes, the simulated camera, the
+calibration session, the shipped int8 model, the UDP stream, and the files it writes."""
 
 from __future__ import annotations
 
-import csv
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import cv2
+import numpy as np
+
+from edge.demo_clip import load_demo_clip
+from edge.mocap.retarget import load_motion
+
+SECONDS = 5.0
+
 
 def test_demo_runs_and_reports_honest_figures(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "edge.cli", "demo", "--seconds", "6", "--out", str(out)],
+        [sys.executable, "-m", "edge.cli", "demo", "--seconds", str(SECONDS), "--out", str(out)],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=120,
     )
-    assert proc.returncode == 0, proc.stderr
-    assert "sipose demo" in proc.stdout
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert "sipose demo" in proc.stdout and "latency" in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
+
+    # The session calibrated itself on the T-pose and tracked the whole clip.
+    assert summary["clip"]["frames"] >= 0.9 * SECONDS * 60
+    assert summary["calibration"]["bone_length_error_mm_mean"] < 30.0
+    # The 2 s camera dropout mid-clip was carried (frames flagged, the pipeline kept producing poses).
+    assert summary["camera_dropout_frames_carried"] >= 0.9 * 120
+    assert summary["pipeline"]["camera_missing_ticks"] >= summary["camera_dropout_frames_carried"]
+    acc = summary["accuracy"]
+    assert acc["jpe_mm"] < 150.0 and acc["sip_deg"] < 40.0
+    assert acc["te_cm_camera"] < 40.0 and acc["te_cm_dropout"] < 80.0
+    lat = summary["latency_ms"]
+    assert 0.0 < lat["p50"] <= lat["p99"] < 1000.0
+
+    # Six pods; the one whose link dropped came back.
     pods = summary["pods"]
-    assert len(pods) == 6
-    unplugged = summary["unplugged"]["serial"]
-    for pod in pods:
-        if pod["serial"] == unplugged:
-            # Unplugged for 1 s at 200 Hz: at least 200 samples missing, and it came back.
-            assert pod["missing_samples"] >= 200
-            assert pod["reconnects"] >= 1
-            continue
-        assert pod["missing_samples"] == 0
-        assert pod["samples"] >= 0.95 * 200 * 6
-        assert pod["clock_error_max_ms"] < 1.0
-        # The fit finds each pod's own clock error; over 6 s, 0.1 ms of delay noise alone is ~17 ppm.
-        assert abs(pod["clock_ppm_fit"] - pod["clock_ppm_true"]) < 40.0
-    # Every tick has all pods except around the unplug (1 s = 60 ticks, plus re-attach time).
-    assert summary["ticks"] >= 0.95 * 6 * 60
-    assert 50 <= summary["ticks_missing_pod"] <= 120
-    with open(out / "imu_60hz.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert len(rows) == summary["ticks"]
-    assert all(row["pelvis_valid"] == "1" for row in rows)
+    assert len(pods) == 6 and sum(p["reconnects"] for p in pods) >= 1
+    assert all(p["bad_reports"] == 0 for p in pods)
+
+    # The BVH reloads with our own loader, one frame per pose, the subject's calibrated skeleton.
+    motion = load_motion(out / "poses.bvh")
+    assert motion.source == "sipose" and motion.n_frames == summary["pipeline"]["poses"]
+    clip = load_demo_clip()
+    assert np.mean(np.abs(motion.shape.bone_lengths_m - clip.shape.bone_lengths_m)) < 0.03
+    preview = cv2.imread(str(out / "preview.png"))
+    assert preview is not None and preview.shape[0] > 100 and preview.std() > 5.0
