@@ -12,6 +12,10 @@ Report (JSON):
 - pipeline_fps: frames per second of the live per-frame path (edge.fusion.step.FusionPipeline:
   encode, int8 step, decode, FK of the feet, tracker) over a replayed synthesised sequence: IMU and stereo
   keypoints from edge.eval.synthesis on a BVH (`bvh`) or, by default, a synthetic walk.
+- latency_ms: {"p50", "p99"} end to end through the live pipeline, from the last input of a frame in (the
+  last pod sample after the tick, or its keypoints) to its pose handed to the sinks: a `sipose demo` session
+  (six pod-sim processes, the simulated camera, the pod manager, calibration, the int8 model, the tracker,
+  the UDP stream) of `latency_seconds`.
 - peak_rss_mb: the process's peak resident memory (resource.getrusage) BEFORE torch is imported, i.e. what
   the runtime needs (onnxruntime, numpy, both sessions, the pipeline); peak_rss_mb_with_torch after the
   torch timing (torch alone is several hundred MB).
@@ -48,6 +52,7 @@ class BenchSettings:
     condition: str = "stereo"
     seed: int = 0
     torch: bool = True  # time torch eager when importable
+    latency_seconds: float = 6.0  # seconds of the demo session whose end-to-end latency is measured; 0: skip
 
     def __post_init__(self) -> None:
         if self.n_steps < 1 or self.n_warmup < 0:
@@ -185,9 +190,20 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
         if step_us["torch"] is not None:
             rss_torch_mb = peak_rss_mb()
 
+    latency = None
+    if settings.latency_seconds > 0:
+        import tempfile
+
+        from edge.demo import run_demo
+
+        with tempfile.TemporaryDirectory(prefix="sipose-bench-") as tmp:
+            demo = run_demo(Path(tmp), max(4.0, settings.latency_seconds), model_dir=settings.model_dir)
+        latency = demo["latency_ms"] | {"frames": demo["frames"], "ticks_skipped": demo["ticks_skipped"]}
+
     import onnxruntime
 
     return {
+        "latency_ms": latency,
         "step_us": step_us,
         "pipeline_fps": float(pipeline_fps),
         "peak_rss_mb": float(rss_runtime_mb),

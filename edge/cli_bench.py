@@ -30,6 +30,10 @@ def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     )
     p.add_argument("--bvh", default=None, metavar="FILE", help="replay this BVH (default: a synthetic walk)")
     p.add_argument("--no-torch", action="store_true", help="skip the torch eager timing")
+    p.add_argument(
+        "--latency-seconds", type=float, default=d.latency_seconds,
+        help=f"seconds of live session for the end-to-end latency (0: skip; default {d.latency_seconds:g})",
+    )  # fmt: skip
     p.set_defaults(func=cmd_bench)
 
 
@@ -49,6 +53,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             pipeline_seconds=args.seconds,
             bvh=args.bvh,
             torch=not args.no_torch,
+            latency_seconds=args.latency_seconds,
         )
         report = run_bench(settings)
     except SiposeError as exc:
@@ -64,5 +69,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
         print(f"step {name:5s}: {text}")
     print(f"pipeline: {report['pipeline_fps']:.0f} frames/s; peak RSS {report['peak_rss_mb']:.0f} MB")
+    if report["latency_ms"] is not None:
+        lat = report["latency_ms"]
+        print(f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
     print(f"report: {out}")
     return EXIT_OK

@@ -1,7 +1,7 @@
 """Running the live system on the host clock: the tick loop and the self-calibrating start.
 
-- `tick_loop`: at each tick time (the camera's frames, 60 Hz) wait until the pod sample after it has
-  arrived (`lag_s`), then hand out the pods resampled there and the keypoint frame that belongs to the
+- `tick_loop`: at each tick time (the camera's frames, 60 Hz) wait until every pod's sample after it has
+  arrived (at most `lag_s`), then hand out the pods resampled there and the keypoint frame that belongs to the
   tick. A tick processed late (a busy CPU) still gets its own inputs: the pods keep seconds of samples and
   the mailbox a second of frames; its latency shows it.
 - `CalibrationCollector`: the appliance needs no screen. From switch-on it keeps every tick's pod samples
@@ -30,7 +30,9 @@ from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings
 from edge.pods.manager import PodManager, TickSample
 from edge.pods.protocol import BodyLocation
 
-DEFAULT_LAG_S = 0.008  # 5 ms between 200 Hz samples plus link jitter: the pods' share of the latency
+# The longest a tick waits for the pod samples after it (5 ms at 200 Hz plus link jitter); a pod that is
+# later than this (or gone) is resampled from what it has, or held (edge.pipeline).
+DEFAULT_LAG_S = 0.012
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,7 @@ def tick_loop(
         if late_s > max_behind_s:
             counters.skipped += 1
             continue
-        time.sleep(max(0.0, -late_s))
+        manager.wait_for_samples_after(t_s, deadline_s=t_s + lag_s)  # early when all pods are in
         pods = manager.tick(t_s)
         keypoints, arrived_s = mailbox.for_tick(t_s, settings)
         counters.ticks += 1

@@ -34,8 +34,13 @@ def _check_row(row: dict) -> None:
 
 
 def test_report_has_every_key_with_sane_numbers(artifacts: Path) -> None:
-    settings = BenchSettings(model_dir=str(artifacts), n_steps=60, n_warmup=5, pipeline_seconds=0.5)
+    settings = BenchSettings(
+        model_dir=str(artifacts), n_steps=60, n_warmup=5, pipeline_seconds=0.5, latency_seconds=4.0
+    )
     report = run_bench(settings)
+    # end to end through the live pipeline (a demo session on pod-sim processes): milliseconds, not seconds
+    lat = report["latency_ms"]
+    assert 0 < lat["p50"] <= lat["p99"] < 1000.0 and lat["frames"] >= 200
     assert set(report["step_us"]) == {"int8", "fp32", "torch"}
     for row in report["step_us"].values():
         _check_row(row)  # torch is importable here, so its row is there too
@@ -44,8 +49,16 @@ def test_report_has_every_key_with_sane_numbers(artifacts: Path) -> None:
     assert report["inputs"]["pipeline_frames"] == 30 and report["inputs"]["threads"] == 1
     json.dumps(report)
     no_torch = run_bench(
-        BenchSettings(model_dir=str(artifacts), n_steps=5, n_warmup=0, pipeline_seconds=0.2, torch=False)
+        BenchSettings(
+            model_dir=str(artifacts),
+            n_steps=5,
+            n_warmup=0,
+            pipeline_seconds=0.2,
+            torch=False,
+            latency_seconds=0,
+        )
     )
+    assert no_torch["latency_ms"] is None
     assert no_torch["step_us"]["torch"] is None and no_torch["peak_rss_mb_with_torch"] is None
 
 
@@ -63,7 +76,7 @@ def test_cli_writes_the_report_and_refuses_a_missing_model(artifacts: Path, tmp_
     out = tmp_path / "bench" / "report.json"
     args = parser.parse_args(
         ["bench", "--report", str(out), "--model-dir", str(artifacts), "--steps", "10", "--warmup", "0",
-         "--seconds", "0.2", "--no-torch"]
+         "--seconds", "0.2", "--no-torch", "--latency-seconds", "0"]
     )  # fmt: skip
     assert args.func(args) == 0
     report = json.loads(out.read_text())

@@ -267,6 +267,7 @@ class PodManager:
         self.locations = locations if locations is not None else PodLocations(path=None)
         self._pods: dict[str, _PodState] = {}
         self._pods_lock = threading.Lock()
+        self._new_sample = threading.Condition()  # notified on every accepted sample (wait_for_samples_after)
         self._links: dict[str, threading.Thread] = {}  # url -> its reader thread
         self._stop = threading.Event()
         self._scanner: threading.Thread | None = None
@@ -423,6 +424,29 @@ class PodManager:
             out[location] = resample(self.history(serial).series, t_host_s, self.settings.max_gap_s)
         return out
 
+    def wait_for_samples_after(self, t_host_s: float, deadline_s: float) -> bool:
+        """Block until every connected, located pod has a sample at or after `t_host_s` (True), or until
+        the host time `deadline_s` (False): a tick is processed the moment its inputs are in."""
+        while True:
+            with self._pods_lock:
+                states = [st for st in self._pods.values() if st.connected]
+            pending = False
+            for state in states:
+                if self._location(state) is BodyLocation.UNASSIGNED:
+                    continue
+                with state.lock:
+                    last = state.ring.last_t_host_s()
+                if last is None or last < t_host_s:
+                    pending = True
+                    break
+            if not pending:
+                return True
+            remaining_s = deadline_s - time.monotonic()
+            if remaining_s <= 0:
+                return False
+            with self._new_sample:
+                self._new_sample.wait(timeout=min(remaining_s, 0.002))
+
     def tick(self, t_host_s: float, recent_s: float = 1.0) -> dict[BodyLocation, TickSample]:
         """Every located pod resampled at one host time, from its newest `recent_s` of samples only (the
         live pipeline's per-frame call), with the host time the first sample after `t_host_s` arrived."""
@@ -563,6 +587,8 @@ class PodManager:
         state.ring.push(sample, t_host_s, t_receive_s)
         state.latest = sample
         state.counts.samples += 1
+        with self._new_sample:
+            self._new_sample.notify_all()
         if state.reboot_pending is not None and state.clock.span_s >= REBOOT_GAP_FIT_S:
             self._settle_reboot_gap(state)
 
