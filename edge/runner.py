@@ -56,7 +56,7 @@ def tick_loop(
     tick_times_s: Iterable[float],
     settings: PipelineSettings,
     lag_s: float = DEFAULT_LAG_S,
-    max_behind_s: float = 0.25,
+    max_behind_s: float = 0.05,
     counters: TickLoopCounters | None = None,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than

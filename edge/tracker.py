@@ -53,15 +53,18 @@ class TrackerSettings:
     """Noise figures and thresholds of the root tracker; units in the names."""
 
     acc_noise_mps2: float = 1.0  # process noise: white acceleration std not explained by the pelvis IMU
-    pos_noise_m: float = 0.05  # std of the network's T at keypoint confidence 1
-    vel_noise_mps: float = 0.15  # std of the network's dT
-    contact_vel_noise_mps: float = 0.05  # std of the foot-contact velocity pseudo-measurement
+    # The three noise figures and max_correction_mps were tuned on 8 validation files (subjects 02, 39, 94;
+    # stereo, dropout): TE 6.9 / 14.3 cm, against 48 / 56 cm with the first guesses (0.05, 0.15, 0.05, 1.0).
+    # Trusting dT or the foot contact more during a camera dropout only made the drift worse (0.1-0.3).
+    pos_noise_m: float = 0.01  # std of the camera position measurement at keypoint confidence 1
+    vel_noise_mps: float = 0.5  # std of the network's dT
+    contact_vel_noise_mps: float = 1.0  # std of the foot-contact velocity pseudo-measurement
     contact_threshold: float = 0.5  # max(contact_prob) above this: a foot is planted
     dropout_conf: float = 0.05  # mean trunk confidence below this: no position update (dropout)
     return_after_dropout_s: float = 0.1  # a dropout at least this long ramps the camera back in
     return_ramp_s: float = 0.5  # the variance inflation of T decays to 1 over this time
     return_gain: float = 100.0  # variance inflation of T on the first frame the camera is back
-    max_correction_mps: float = 1.0  # one T update moves the position by at most this x dt_s
+    max_correction_mps: float = 10.0  # one T update moves the position by at most this x dt_s
     initial_pos_std_m: float = 0.1  # std of the initial position (reset / first T)
     initial_vel_std_mps: float = 0.2  # std of the initial velocity
 
@@ -149,7 +152,8 @@ class RootTracker:
     ) -> np.ndarray:
         """One frame: predict over `dt_s`, fuse dT, contact and T; returns root_pos_camera_m (3,).
 
-        acc_camera_mps2 (3,): pelvis gravity-free acceleration, camera frame. t_net (3,) m and dt_net
+        acc_camera_mps2 (3,): pelvis gravity-free acceleration, camera frame. t_net (3,) m: the camera
+        position measurement (edge.fusion.step.position_measurement; the network's T before), dt_net
         (3,) m/s: the network's root position and velocity, camera frame. conf_mean: mean trunk keypoint
         confidence in [0, 1]. contact_prob (2,): left / right foot. foot_vel_root_rel_camera_mps (2, 3),
         optional: the feet's velocity relative to the root, camera frame.

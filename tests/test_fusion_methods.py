@@ -74,10 +74,12 @@ def test_fusion_prediction_is_the_model_and_tracker_in_the_world_frame(artifacts
     assert prediction.contact.shape == (n, 2) and prediction.contact.dtype == bool
     # joint 0 is the pelvis IMU's orientation in the world
     np.testing.assert_allclose(prediction.rot_local[:, 0], eval_inputs.imu.rot_world_from_bone()[:, 0])
-    # a random network's T is far off, but the tracker starts on the true root and is rate-limited
-    assert np.linalg.norm(prediction.root_pos_m[0] - motion.root_pos_m[0]) < 0.05
+    # a random network, but the tracker's position comes from the lifted hips and the pelvis pod: it
+    # follows the true root (stereo noise), and its per-frame steps stay within the correction limit
+    err_m = np.linalg.norm(prediction.root_pos_m - motion.root_pos_m, axis=1)
+    assert err_m.mean() < 0.25, err_m.mean()
     steps_m = np.linalg.norm(np.diff(prediction.root_pos_m, axis=0), axis=1)
-    assert np.all(np.isfinite(steps_m)) and steps_m.max() < 0.2
+    assert np.all(np.isfinite(steps_m)) and steps_m.max() < 0.3
     # the same numbers as run_fusion on a model loaded by hand (one code path)
     model = FusionModel.load(fusion_methods.FUSION_MODEL_NAME, model_dir=artifacts)
     result = fusion_methods.run_fusion(model, eval_inputs)

@@ -9,6 +9,11 @@ from edge.tracker import RootTracker, TrackerError, TrackerSettings
 
 FPS = 60.0
 DT_S = 1.0 / FPS
+# The filter's noise figures matched to these scenes' (T noise 3 cm, dT noise 0.1 m/s, an exact planted
+# foot); the shipped defaults are tuned to the fusion model's real errors instead (edge/tracker.py).
+MATCHED = TrackerSettings(
+    pos_noise_m=0.03, vel_noise_mps=0.1, contact_vel_noise_mps=0.05, max_correction_mps=1.0
+)
 
 
 def _walk(n_frames: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -53,7 +58,7 @@ def test_constant_velocity_is_recovered() -> None:
     acc = rng.normal(0, 0.05, (n, 3))
     t_net = pos + rng.normal(0, 0.03, (n, 3))
     dt_net = v_true + rng.normal(0, 0.1, (n, 3))
-    tracker = RootTracker()
+    tracker = RootTracker(MATCHED)
     est, _ = _run(tracker, acc, t_net, dt_net, np.full(n, 0.9))
     np.testing.assert_allclose(tracker.root_vel_camera_mps, v_true, atol=0.05)
     err_cm = 100 * np.linalg.norm(est[60:] - pos[60:], axis=1)
@@ -80,7 +85,7 @@ def _dropout_scene(seed: int) -> dict[str, np.ndarray]:
 
 def test_two_second_dropout_is_carried_with_bounded_drift() -> None:
     scene = _dropout_scene(1)
-    tracker = RootTracker()
+    tracker = RootTracker(MATCHED)
     tracker.reset(scene["pos"][0])
     est, _ = _run(tracker, scene["acc"], scene["t_net"], scene["dt_net"], scene["conf"])
     err_cm = 100 * np.linalg.norm(est - scene["pos"], axis=1)
@@ -94,7 +99,7 @@ def test_two_second_dropout_is_carried_with_bounded_drift() -> None:
 
 def test_camera_return_converges_without_a_jump() -> None:
     scene = _dropout_scene(2)
-    settings = TrackerSettings()
+    settings = MATCHED
     tracker = RootTracker(settings)
     tracker.reset(scene["pos"][0])
     est, corrections = _run(tracker, scene["acc"], scene["t_net"], scene["dt_net"], scene["conf"])
@@ -121,10 +126,10 @@ def test_foot_contact_corrects_a_biased_velocity() -> None:
     conf = np.zeros(n)  # camera out: only velocity information
     contact = np.tile([1.0, 0.0], (n, 1))
     foot_vel = np.stack([-v_true, np.zeros(3)])[None].repeat(n, axis=0)  # the planted left foot
-    plain = RootTracker()
+    plain = RootTracker(MATCHED)
     plain.reset(pos[0], v_true)
     est_plain, _ = _run(plain, acc, pos, np.tile(dt_net, (n, 1)), conf)
-    with_contact = RootTracker()
+    with_contact = RootTracker(MATCHED)
     with_contact.reset(pos[0], v_true)
     est_contact, _ = _run(with_contact, acc, pos, np.tile(dt_net, (n, 1)), conf, contact, foot_vel)
     err_plain = np.linalg.norm(est_plain[-1] - pos[-1])
@@ -134,7 +139,7 @@ def test_foot_contact_corrects_a_biased_velocity() -> None:
 
 def test_low_confidence_weighs_t_less() -> None:
     def first_step(conf: float) -> float:
-        tracker = RootTracker()
+        tracker = RootTracker(MATCHED)
         tracker.reset(np.zeros(3))
         est = tracker.update(np.zeros(3), np.array([0.01, 0, 0]), np.zeros(3), conf, np.zeros(2), DT_S)
         return float(est[0])
@@ -150,7 +155,7 @@ def test_bad_settings_and_inputs_are_refused() -> None:
         TrackerSettings(acc_noise_mps2=-1.0)
     with pytest.raises(TrackerError, match="return_gain"):
         TrackerSettings(return_gain=0.5)
-    tracker = RootTracker()
+    tracker = RootTracker(MATCHED)
     with pytest.raises(TrackerError, match="dt_s"):
         tracker.update(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.zeros(2), 0.0)
     with pytest.raises(TrackerError, match="t_net"):

@@ -86,3 +86,24 @@ def root_relative(keypoints_m: np.ndarray) -> np.ndarray:
     if keypoints_m.shape[-2:] != (N_KEYPOINTS, 3):
         raise KeypointError(f"keypoints_m has shape {keypoints_m.shape}, expected (..., {N_KEYPOINTS}, 3)")
     return keypoints_m - hip_centre(keypoints_m)[..., None, :]
+
+
+def hip_centre_to_pelvis_body_m(shape) -> np.ndarray:
+    """(3,) the pelvis joint minus the midpoint of the two hip joints, in the rest-pose pelvis frame, for a
+    edge.body.shape.BodyShape: what turns the lifted hip keypoints into the root position."""
+    offsets = shape.offsets_m()
+    return -0.5 * (offsets[JOINT_INDEX["L_Hip"]] + offsets[JOINT_INDEX["R_Hip"]])
+
+
+def root_from_hips_m(
+    p_m: np.ndarray, conf: np.ndarray, rot_frame_from_pelvis: np.ndarray, shape
+) -> tuple[np.ndarray, np.ndarray]:
+    """The root position from the two hip keypoints and the pelvis orientation (from the pelvis pod), in
+    the keypoints' frame: (root (..., 3), valid (...), both hips seen). p_m (..., 17, 3), conf (..., 17),
+    rot_frame_from_pelvis (..., 3, 3); shape: the subject's BodyShape (the hip-to-pelvis offset)."""
+    p_m = np.asarray(p_m, dtype=np.float64)
+    conf = np.asarray(conf, dtype=np.float64)
+    offset = np.asarray(rot_frame_from_pelvis, dtype=np.float64) @ hip_centre_to_pelvis_body_m(shape)
+    root = hip_centre(p_m) + offset
+    valid = np.all(conf[..., list(HIP_KEYPOINTS)] > 0, axis=-1) & np.all(np.isfinite(root), axis=-1)
+    return np.where(valid[..., None], root, 0.0), valid

@@ -32,7 +32,7 @@ from edge.body.fk import forward_kinematics
 from edge.body.shape import MEAN_BODY
 from edge.body.skeleton import FOOT_JOINTS
 from edge.eval.methods import NEEDS_IMU, NEEDS_KEYPOINTS, EvalInputs, MethodError, Prediction, register_method
-from edge.fusion.step import CONTACT_THRESHOLD, PELVIS, TRUNK, FusionPipeline
+from edge.fusion.step import CONTACT_THRESHOLD, PELVIS, TRUNK, FusionPipeline, position_measurement
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
 
 FUSION_MODEL_NAME = "sipose_fusion"
@@ -123,7 +123,7 @@ def run_fusion(
     foot_vel_mps[1:] = np.diff(feet_cam_m, axis=0) / (1.0 / inputs.fps)  # as FusionPipeline.step
 
     acc_cam = frames.imu_acc_world_mps2[:, PELVIS] @ rot_cw.T  # (T, 3)
-    conf_mean = np.asarray(frames.conf, dtype=np.float64)[:, TRUNK].mean(axis=1)  # (T,)
+    t_meas, conf_mean = position_measurement(frames.p_c_m, frames.conf, rot_cw @ rot_world_from_root, shape)
     tracker = RootTracker(tracker_settings)
     tracker.reset(rot_cw @ inputs.root_pos0_m + t_cw, rot_cw @ inputs.root_vel0_mps)
     dt_s = 1.0 / inputs.fps
@@ -131,7 +131,7 @@ def run_fusion(
     for t in range(inputs.n_frames):
         root_cam[t] = tracker.update(
             acc_cam[t],
-            out.root_pos_camera_m[t],
+            t_meas[t],
             out.root_vel_camera_mps[t],
             float(conf_mean[t]),
             out.contact_prob[t],

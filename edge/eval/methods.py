@@ -34,9 +34,9 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from edge.body.keypoints import HIP_KEYPOINTS, hip_centre
+from edge.body.keypoints import HIP_KEYPOINTS, hip_centre, hip_centre_to_pelvis_body_m
 from edge.body.shape import MEAN_BODY, BodyShape
-from edge.body.skeleton import IMU_SITE_ORDER, JOINT_INDEX, N_JOINTS
+from edge.body.skeleton import IMU_SITE_ORDER, N_JOINTS
 from edge.errors import SiposeError
 
 if TYPE_CHECKING:
@@ -142,12 +142,6 @@ def hold_last_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     idx = np.maximum.accumulate(idx)
     idx[idx < 0] = int(np.argmax(valid))
     return values[idx]
-
-
-def hip_centre_to_pelvis_body_m(shape: BodyShape = MEAN_BODY) -> np.ndarray:
-    """(3,) pelvis minus the midpoint of the two hip joints, in the rest-pose body frame."""
-    offsets = shape.offsets_m()
-    return -0.5 * (offsets[JOINT_INDEX["L_Hip"]] + offsets[JOINT_INDEX["R_Hip"]])
 
 
 def camera_only_root(

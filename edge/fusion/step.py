@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from edge.body.fk import forward_kinematics
+from edge.body.keypoints import root_from_hips_m
 from edge.body.shape import MEAN_BODY, BodyShape
 from edge.body.skeleton import COCO_TRUNK9, FOOT_JOINTS, IMU_SITE_ORDER
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
@@ -16,6 +17,22 @@ from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
 CONTACT_THRESHOLD = 0.5  # contact_prob above this is reported as contact
 PELVIS = IMU_SITE_ORDER.index("pelvis")
 TRUNK = list(COCO_TRUNK9)
+
+
+def position_measurement(
+    p_c_m: np.ndarray, conf: np.ndarray, rot_camera_from_pelvis: np.ndarray, shape: BodyShape
+) -> tuple[np.ndarray, np.ndarray | float]:
+    """The tracker's camera position measurement and its confidence, per frame (...,):
+    the root from the lifted hips and the pelvis pod's orientation (edge.body.keypoints.root_from_hips_m),
+    confidence = the mean trunk keypoint confidence; 0 (no update: a camera dropout) without both hips.
+
+    Why not the network's T: at our training budget (1,733 steps on 2 CPU cores) FusionNet's T is 45 cm off
+    on the validation subjects while this geometry is 15 cm off (models/README.md); the network still
+    carries the pose, the velocity dT and the foot contact, which the tracker fuses."""
+    root_m, valid = root_from_hips_m(p_c_m, conf, rot_camera_from_pelvis, shape)
+    conf_mean = np.mean(np.asarray(conf, dtype=np.float64)[..., TRUNK], axis=-1)
+    conf_mean = np.where(valid, conf_mean, 0.0)
+    return root_m, (float(conf_mean) if np.ndim(conf_mean) == 0 else conf_mean)
 
 
 class FusionPipeline:
@@ -61,10 +78,12 @@ class FusionPipeline:
             foot_vel_mps = (feet_cam_m - self._feet_prev_camera_m) / dt_s
         self._feet_prev_camera_m = feet_cam_m
         acc_cam = rot_cw @ np.asarray(frame.imu_acc_world_mps2, dtype=np.float64)[PELVIS]
-        conf_mean = float(np.mean(np.asarray(frame.conf, dtype=np.float64)[TRUNK]))
+        t_meas, conf_mean = position_measurement(
+            frame.p_c_m, frame.conf, rot_cw @ rot_world_from_root, self.shape
+        )
         root_cam_m = self.tracker.update(
             acc_cam,
-            out.root_pos_camera_m,
+            t_meas,
             out.root_vel_camera_mps,
             conf_mean,
             out.contact_prob,
