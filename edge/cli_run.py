@@ -5,7 +5,8 @@ Config (JSON; every key optional, defaults below):
     {"subject": "default",                 calibration name (stored under the state dir when it succeeds)
      "pods": {"urls": [], "scan_usb": true},   explicit pod URLs (sim://, serial://, i2c://) and/or USB HID
      "camera": "oakd://",                  camera URL (edge.camera), or keypoints://FILE.npz (recorded 2D
-                                           keypoints, replayed in real time, no detector)
+                                           keypoints, replayed in real time, no detector; re-stamped to
+                                           start now, or ?clock=recorded: kept on their recorded host times)
      "detector": "blazepose",              2D keypoint detector (edge.perception.detector)
      "reference_s": 2.0,                   once the six pods attach they lie flat this long (heading ref.)
      "udp": "127.0.0.1:9763",              pose stream (edge/output/FORMAT.md); null = off
@@ -82,7 +83,11 @@ class CameraThread:
         self.errors = 0
         self.frames = 0
         if config.camera.startswith("keypoints://"):
-            records, calibration = load_keypoints(config.camera[len("keypoints://") :])
+            path, _, query = config.camera[len("keypoints://") :].partition("?")
+            if query not in ("", "clock=recorded"):
+                raise RunConfigError(f"{config.camera}: the only option is ?clock=recorded")
+            self._restamp = query == ""
+            records, calibration = load_keypoints(path)
             if calibration is None:
                 raise RunConfigError(f"{config.camera}: the keypoint file holds no camera calibration")
             self._records, self._source, self._detector = records, None, None
@@ -112,7 +117,8 @@ class CameraThread:
         from edge.perception.stage import lift_detections
 
         if self._records is not None:  # recorded keypoints, re-stamped onto this session's clock
-            t0_rec, t0_now = self._records[0].t_host_s, time.monotonic()
+            t0_rec = self._records[0].t_host_s
+            t0_now = time.monotonic() if self._restamp else t0_rec
             for r in self._records:
                 t_s = t0_now + (r.t_host_s - t0_rec)
                 if self._stop.wait(max(0.0, t_s - time.monotonic())):

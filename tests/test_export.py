@@ -23,7 +23,10 @@ from models.model import ModelConfig, SiposeNet  # noqa: E402
 
 PARITY_FRAMES = 600  # 10 s at 60 Hz, fed one frame at a time
 PARITY_ATOL = 1e-4  # torch vs fp32 ONNX, max abs over the sequence (measured: ~1e-7)
-INT8_REL_TOL = 0.03  # int8 vs fp32: ||y_int8 - y_fp32|| / ||y_fp32|| over the sequence (measured: 0.2-0.4 %)
+INT8_REL_TOL = 0.03  # int8 vs fp32 of the SHIPPED models on real encoded inputs (measured 1.0-1.5 %)
+# A random untrained model: FusionNet's root is a residual on TransNet's, so quantisation errors of two nets
+# add up in it; measured 7 %. Only checked to be a quantised, different, still close model.
+RANDOM_INT8_REL_TOL = 0.15
 NAME = "tiny"
 
 
@@ -132,7 +135,27 @@ def test_int8_is_quantised_and_within_tolerance_of_fp32(tmp_path):
     y_fp32 = export.run_onnx_sequence(export.ort_session(fp32), x)
     y_int8 = export.run_onnx_sequence(export.ort_session(int8), x)
     rel = np.linalg.norm(y_int8 - y_fp32) / np.linalg.norm(y_fp32)
-    assert 0.0 < rel <= INT8_REL_TOL  # > 0: it really is a different (quantised) model
+    assert 0.0 < rel <= RANDOM_INT8_REL_TOL  # > 0: it really is a different (quantised) model
+
+
+@pytest.mark.parametrize("name", ["sipose_fusion", "sipose_fusion_noshape"])
+def test_shipped_int8_is_within_tolerance_of_fp32_on_real_inputs(name: str) -> None:
+    from edge.eval.fusion_methods import frame_inputs
+    from edge.eval.harness import _inputs_for
+    from edge.eval.synthesis import SynthSettings, synthesize_session
+    from edge.fusion.inference import FusionModel
+    from edge.mocap.retarget import load_motion
+    from edge.paths import shared_data_dir
+
+    motion = load_motion(shared_data_dir() / "mocap" / "cmu_mb" / "02" / "02_05.bvh")  # a held-back subject
+    session = synthesize_session(motion, ("stereo",), 0, "int8", SynthSettings())
+    fp32 = FusionModel.load(name, precision="fp32")
+    use_shape = bool(fp32.meta["model_config"]["use_shape"])
+    x = encoding.encode(frame_inputs(_inputs_for(session, "stereo"), use_shape, True), use_shape=use_shape)
+    y_fp32 = fp32.run_sequence(x.astype(np.float32))
+    y_int8 = FusionModel.load(name, precision="int8").run_sequence(x.astype(np.float32))
+    rel = np.linalg.norm(y_int8 - y_fp32) / np.linalg.norm(y_fp32)
+    assert 0.0 < rel <= INT8_REL_TOL, rel
 
 
 def test_export_is_deterministic(tmp_path):

@@ -25,7 +25,7 @@ pytest.importorskip("torch")
 
 from fusionkit import export_tiny_model  # noqa: E402
 
-T0 = time.monotonic()  # the pipeline measures latency against the host clock
+T0 = 100.0  # tick times of the mailbox test (any clock)
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,7 @@ def keypoints(t_s: float) -> LiftedKeypoints:
 
 
 def test_tick_outputs_counts_and_the_camera_flag(model: FusionModel) -> None:
+    t0 = time.monotonic() - 1.0  # a second ago: every input below has arrived by now (host clock)
     udp_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp_rx.bind(("127.0.0.1", 0))
     udp_rx.settimeout(2.0)
@@ -76,10 +77,10 @@ def test_tick_outputs_counts_and_the_camera_flag(model: FusionModel) -> None:
 
     pipe = Pipeline(calibration(), FusionPipeline(model, MEAN_BODY), PipelineSettings(), [sender, Broken()])
     # a pod never seen: nothing to fuse yet
-    assert pipe.step(T0, ticks(T0, T0 + 0.004, skip=2)) is None
+    assert pipe.step(t0, ticks(t0, t0 + 0.004, skip=2)) is None
     assert pipe.counters.not_ready == 1
     # all pods, fresh keypoints
-    pose = pipe.step(T0 + 1 / 60, ticks(T0 + 1 / 60, T0 + 0.020), keypoints(T0 + 1 / 60), T0 + 0.021)
+    pose = pipe.step(t0 + 1 / 60, ticks(t0 + 1 / 60, t0 + 0.020), keypoints(t0 + 1 / 60), t0 + 0.021)
     assert pose is not None and not pose.camera_dropout and pose.seq == 0
     assert pose.rot_local.shape == (24, 3, 3) and np.all(np.isfinite(pose.root_pos_m))
     assert pose.confidence == pytest.approx(0.9)
@@ -89,7 +90,7 @@ def test_tick_outputs_counts_and_the_camera_flag(model: FusionModel) -> None:
     assert received.seq == 0 and np.allclose(received.root_pos_m, pose.root_pos_m, atol=1e-5)
     assert pipe.counters.sink_errors == 1  # the broken sink is counted, the UDP one still got it
     # stale keypoints (captured 0.2 s before the tick) are a camera dropout; a pod held from its last value
-    t = T0 + 2 / 60
+    t = t0 + 2 / 60
     pose = pipe.step(t, ticks(t, t + 0.004, skip=4), keypoints(t - 0.2), t)
     assert pose is not None and pose.flags & PoseFlags.CAMERA_DROPOUT and pose.confidence == 0.0
     assert pipe.counters.imu_held == 2  # the never-seen pod of tick 0, the skipped pod now
