@@ -183,13 +183,7 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
     pipeline_fps = inputs.n_frames / (time.perf_counter() - t0)
     rss_runtime_mb = peak_rss_mb()
 
-    step_us["torch"] = None
-    rss_torch_mb = None
-    if settings.torch and files.checkpoint_pt.is_file():
-        step_us["torch"] = _torch_step_us(files.checkpoint_pt, x, settings)
-        if step_us["torch"] is not None:
-            rss_torch_mb = peak_rss_mb()
-
+    # Before torch is imported: the runtime never has it, and its threads would compete.
     latency = None
     if settings.latency_seconds > 0:
         import tempfile
@@ -199,6 +193,13 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
         with tempfile.TemporaryDirectory(prefix="sipose-bench-") as tmp:
             demo = run_demo(Path(tmp), max(4.0, settings.latency_seconds), model_dir=settings.model_dir)
         latency = demo["latency_ms"] | {"frames": demo["frames"], "ticks_skipped": demo["ticks_skipped"]}
+
+    step_us["torch"] = None
+    rss_torch_mb = None
+    if settings.torch and files.checkpoint_pt.is_file():
+        step_us["torch"] = _torch_step_us(files.checkpoint_pt, x, settings)
+        if step_us["torch"] is not None:
+            rss_torch_mb = peak_rss_mb()
 
     import onnxruntime
 

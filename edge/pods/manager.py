@@ -267,7 +267,8 @@ class PodManager:
         self.locations = locations if locations is not None else PodLocations(path=None)
         self._pods: dict[str, _PodState] = {}
         self._pods_lock = threading.Lock()
-        self._new_sample = threading.Condition()  # notified on every accepted sample (wait_for_samples_after)
+        self._new_sample = threading.Condition()  # notified by samples at or after _waiting_for_s
+        self._waiting_for_s = float("inf")
         self._links: dict[str, threading.Thread] = {}  # url -> its reader thread
         self._stop = threading.Event()
         self._scanner: threading.Thread | None = None
@@ -440,11 +441,14 @@ class PodManager:
                     pending = True
                     break
             if not pending:
+                self._waiting_for_s = float("inf")
                 return True
             remaining_s = deadline_s - time.monotonic()
             if remaining_s <= 0:
+                self._waiting_for_s = float("inf")
                 return False
             with self._new_sample:
+                self._waiting_for_s = t_host_s
                 self._new_sample.wait(timeout=min(remaining_s, 0.002))
 
     def tick(self, t_host_s: float, recent_s: float = 0.2) -> dict[BodyLocation, TickSample]:
@@ -587,8 +591,9 @@ class PodManager:
         state.ring.push(sample, t_host_s, t_receive_s)
         state.latest = sample
         state.counts.samples += 1
-        with self._new_sample:
-            self._new_sample.notify_all()
+        if t_host_s >= self._waiting_for_s:  # only wake the tick thread for what it waits on
+            with self._new_sample:
+                self._new_sample.notify_all()
         if state.reboot_pending is not None and state.clock.span_s >= REBOOT_GAP_FIT_S:
             self._settle_reboot_gap(state)
 
