@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from edge.body.rotations import matrix_to_quat
+from edge.body.sensor_sites import ROT_ZUP_FROM_YUP
 from edge.body.shape import MEAN_BODY
 from edge.calibration.store import Calibration
 from edge.fusion.inference import FusionModel
@@ -19,7 +20,6 @@ from edge.perception.stage import LiftedKeypoints
 from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings
 from edge.pods.manager import TickSample
 from edge.pods.resample import Resampled
-from edge.synth.imu import ROT_ZUP_FROM_YUP
 
 pytest.importorskip("torch")
 

@@ -41,10 +41,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from edge.body.rotations import quat_to_matrix, rotation_about, rotation_angle_deg
+from edge.body.sensor_sites import ROT_ZUP_FROM_YUP, SENSOR_SITES
 from edge.body.skeleton import IMU_SITE_ORDER
 from edge.calibration import CalibrationError, CalibrationRefused
 from edge.fusion.encoding import imu_rot_world_from_bone
-from edge.synth.imu import ROT_ZUP_FROM_YUP, SENSOR_SITES
 
 N_SITES = len(IMU_SITE_ORDER)
 ROT_MODEL_FROM_ZUP = ROT_ZUP_FROM_YUP.T  # the model world (Y up) from a Z-up world of the same heading

@@ -40,7 +40,8 @@ from scipy.spatial.transform import Rotation, RotationSpline
 
 from edge.body.fk import forward_kinematics
 from edge.body.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix, rotation_about
-from edge.body.skeleton import IMU_JOINTS, IMU_SITE_ORDER, JOINT_INDEX
+from edge.body.sensor_sites import ROT_ZUP_FROM_YUP, SENSOR_SITES
+from edge.body.skeleton import IMU_SITE_ORDER
 from edge.pods.fusion_eval import RAW_CSV_HEADER
 from edge.pods.icm45686 import ACC_LSB_PER_G, GYR_LSB_PER_DPS, STANDARD_GRAVITY_MPS2
 from edge.pods.protocol import REPORT_SIZE, SampleReport
@@ -56,10 +57,6 @@ Mode = Literal["model", "pod_sim"]
 MODES: tuple[str, ...] = ("model", "pod_sim")
 N_SITES = len(IMU_SITE_ORDER)
 
-# The pod's world is Z up (PROTOCOL.md), the body model's is Y up. A cyclic axis permutation, so the
-# heading is arbitrary but fixed: pod x = model z (the rest pose's forward), y = model x, z = model y.
-ROT_ZUP_FROM_YUP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-ROT_ZUP_FROM_YUP.flags.writeable = False
 GRAVITY_UP_MODEL_MPS2 = np.array([0.0, STANDARD_GRAVITY_MPS2, 0.0])  # what an accelerometer at rest reads
 GRAVITY_UP_MODEL_MPS2.flags.writeable = False
 GRAVITY_UP_POD_MPS2 = ROT_ZUP_FROM_YUP @ GRAVITY_UP_MODEL_MPS2
@@ -68,62 +65,6 @@ GRAVITY_UP_POD_MPS2.flags.writeable = False
 
 class ImuSynthError(SynthError):
     """Bad input or settings for IMU synthesis, or a pod simulator run that failed."""
-
-
-# --- sensor sites ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SensorSite:
-    """Where one pod sits on its segment, in the segment's rest frame (Y up, +Z front, +X body's left).
-
-    The sensor point is `along_fraction` of the way from the segment's joint to `toward_joint`, plus
-    `surface_offset_m` out to the skin. The nominal mounting puts the pod's z axis out of the skin and its
-    x axis along the segment (`x_axis_bone`)."""
-
-    name: str
-    joint: int
-    toward_joint: int | None
-    along_fraction: float
-    surface_offset_m: tuple[float, float, float]
-    x_axis_bone: tuple[float, float, float]
-    z_axis_bone: tuple[float, float, float]
-
-    def point_in_bone_m(self, offsets_m: np.ndarray) -> np.ndarray:
-        """The sensor point (3,) in the segment's frame, for rest offsets (24, 3) of a body shape."""
-        point = np.array(self.surface_offset_m, dtype=np.float64)
-        if self.toward_joint is not None:
-            point += self.along_fraction * offsets_m[self.toward_joint]
-        return point
-
-    def nominal_rot_bone_from_sensor(self) -> np.ndarray:
-        """(3, 3) whose columns are the sensor's x, y, z axes in the segment's frame."""
-        x = np.array(self.x_axis_bone, dtype=np.float64)
-        z = np.array(self.z_axis_bone, dtype=np.float64)
-        return np.stack([x, np.cross(z, x), z], axis=-1)
-
-
-def _site(name: str, toward: str | None, fraction: float, surface, x_axis, z_axis) -> SensorSite:
-    toward_joint = None if toward is None else JOINT_INDEX[toward]
-    return SensorSite(name, IMU_JOINTS[name], toward_joint, fraction, surface, x_axis, z_axis)
-
-
-# In the T-pose the palms face down, so the back of the forearm faces +Y; the shank's front is +Z.
-_SITE_TABLE = {
-    "pelvis": _site("pelvis", None, 0.0, (0.0, 0.0, -0.10), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0)),
-    "head": _site("head", None, 0.0, (0.0, 0.09, 0.09), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
-    "left_forearm": _site("left_forearm", "L_Wrist", 0.6, (0.0, 0.03, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
-    "right_forearm": _site(
-        "right_forearm", "R_Wrist", 0.6, (0.0, 0.03, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)
-    ),
-    "left_lower_leg": _site(
-        "left_lower_leg", "L_Ankle", 0.4, (0.0, 0.0, 0.05), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0)
-    ),
-    "right_lower_leg": _site(
-        "right_lower_leg", "R_Ankle", 0.4, (0.0, 0.0, 0.05), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0)
-    ),
-}
-SENSOR_SITES: tuple[SensorSite, ...] = tuple(_SITE_TABLE[name] for name in IMU_SITE_ORDER)
 
 
 # --- settings ----------------------------------------------------------------------------------------
