@@ -388,3 +388,30 @@ def test_link_drop_is_reattached_and_its_gap_counted_exactly(tmp_path: Path) -> 
     # With no host the pod drops its reports itself, and counts them: dropped_count tells us.
     assert st.pod_dropped == absent
     assert st.outage_s > 0.2
+
+
+def test_tick_waits_for_the_samples_after_it_and_reports_their_arrival(tmp_path: Path) -> None:
+    sims = [SimPod(f"53500000000000{i:02X}", location, port=0).start()
+            for i, location in enumerate((BodyLocation.PELVIS, BodyLocation.HEAD), start=1)]  # fmt: skip
+    try:
+        settings = ManagerSettings(urls=tuple(s.url for s in sims), scan_usb=False)
+        with PodManager(settings, PodLocations(path=tmp_path / "pods.json")) as manager:
+            assert manager.wait_for_pods(2, timeout_s=5.0)
+            time.sleep(1.0)  # the clock fits settle
+            t_tick_s = time.monotonic()
+            assert manager.wait_for_samples_after(t_tick_s, deadline_s=t_tick_s + 0.1)
+            waited_s = time.monotonic() - t_tick_s
+            assert waited_s < 0.05  # a 200 Hz pod's next sample comes within 5 ms plus link delay
+            ticks = manager.tick(t_tick_s)
+            assert set(ticks) == {BodyLocation.PELVIS, BodyLocation.HEAD}
+            for tick in ticks.values():
+                assert bool(tick.resampled.valid[0])
+                assert tick.arrived_s is not None and t_tick_s <= tick.arrived_s <= time.monotonic()
+            # a tick a second in the future: nothing after it yet, the wait gives up at its deadline
+            start_s = time.monotonic()
+            assert not manager.wait_for_samples_after(start_s + 1.0, deadline_s=start_s + 0.05)
+            assert 0.04 < time.monotonic() - start_s < 0.5
+            assert all(t.arrived_s is None for t in manager.tick(start_s + 1.0).values())
+    finally:
+        for sim in sims:
+            sim.stop()

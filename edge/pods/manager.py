@@ -451,7 +451,7 @@ class PodManager:
                 self._waiting_for_s = t_host_s
                 self._new_sample.wait(timeout=min(remaining_s, 0.002))
 
-    def tick(self, t_host_s: float, recent_s: float = 0.2) -> dict[BodyLocation, TickSample]:
+    def tick(self, t_host_s: float, recent_s: float = 0.1) -> dict[BodyLocation, TickSample]:
         """Every located pod resampled at one host time, from its newest `recent_s` of samples only (the
         live pipeline's per-frame call), with the host time the first sample after `t_host_s` arrived."""
         last_n = int(recent_s * self.settings.max_report_rate_hz) + 2
