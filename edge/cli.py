@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         cli_dataset,
         cli_eval,
         cli_pods,
+        cli_record,
         cli_run,
         cli_train,
         demo,
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_camera.register(groups)
     cli_calibrate.register(groups)
     cli_run.register(groups)
+    cli_record.register(groups)
     return parser
 
 

@@ -1,0 +1,356 @@
+"""The MCAP recorder and `sipose recover` on real files, real filesystems and real killed processes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from edge.output.pose import PoseFrame
+from edge.pods.protocol import BodyLocation, SampleFlags, SampleReport
+from edge.recording import RecordingError
+from edge.recording.recover import recover_mcap
+from edge.recording.writer import (
+    STATE_CLOSED,
+    STATE_DISK_FULL,
+    STATE_ERROR,
+    STATE_RECORDING,
+    Recorder,
+    RecorderSettings,
+)
+
+REPO = Path(__file__).resolve().parent.parent
+LOCATIONS = [loc for loc in BodyLocation if loc != BodyLocation.UNASSIGNED]
+
+
+def sample(seq: int, quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)) -> SampleReport:
+    return SampleReport(
+        seq=seq,
+        t_pod_us=seq * 5000,
+        flags=SampleFlags.TIME_SYNCED,
+        quat_world_from_sensor=quat,
+        acc_world_mps2=(0.1, -0.2, 0.3),
+        gyr_sensor_rps=(0.01, 0.02, -0.03),
+        temperature_c=31.5,
+        dropped_count=0,
+        body_location=BodyLocation.PELVIS,
+    )
+
+
+def pose(seq: int) -> PoseFrame:
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (24, 1))
+    quat[1] = [math.cos(0.1 * seq), math.sin(0.1 * seq), 0.0, 0.0]
+    return PoseFrame.from_quat(
+        quat,
+        seq=seq,
+        t_pose_s=seq / 60,
+        t_host_s=time.monotonic(),
+        root_pos_m=[0.0, 0.9, 2.0],
+        root_vel_mps=[0.1, 0.0, 0.0],
+        contact=[1.0, 0.0],
+        confidence=0.8,
+    )
+
+
+def read_back(path: Path) -> list[tuple[str, int, bytes]]:
+    """Every message of a valid MCAP via the seeking reader (which refuses unfinished files)."""
+    with path.open("rb") as f:
+        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+
+
+def run_recover(*args: str) -> subprocess.CompletedProcess[str]:
+    """`sipose recover` in a real process, through cli_record.register like edge.cli does."""
+    harness = textwrap.dedent(
+        """
+        import argparse, sys
+        from edge import cli_record
+        from edge.cli import CliError
+        parser = argparse.ArgumentParser(prog="sipose")
+        cli_record.register(parser.add_subparsers(dest="group", required=True))
+        args = parser.parse_args(sys.argv[1:])
+        try:
+            sys.exit(args.func(args))
+        except CliError as exc:
+            print(f"sipose: error: {exc}", file=sys.stderr)
+            sys.exit(exc.exit_code)
+        """
+    )
+    return subprocess.run(
+        [sys.executable, "-c", harness, "recover", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+# --- 1. SIGKILL while recording at the kit's rates ----------------------------------------------------
+
+WRITER_SCRIPT = """
+import sys, time
+import numpy as np
+from edge.output.pose import PoseFrame
+from edge.pods.protocol import BodyLocation, SampleFlags, SampleReport
+from edge.recording.writer import Recorder, RecorderSettings
+
+rec = Recorder(sys.argv[1], RecorderSettings())
+pods = [(f"pod{i}", loc) for i, loc in enumerate(l for l in BodyLocation if l != BodyLocation.UNASSIGNED)]
+quat = np.tile([1.0, 0.0, 0.0, 0.0], (24, 1))
+t0 = time.monotonic()
+n_pod = n_pose = handed = 0
+next_report = t0
+while True:
+    now = time.monotonic()
+    while n_pod < int((now - t0) * 200):
+        for serial, loc in pods:
+            rep = SampleReport(n_pod, n_pod * 5000, SampleFlags.TIME_SYNCED, (1.0, 0.0, 0.0, 0.0),
+                               (0.1, 0.2, 0.3), (0.01, 0.02, 0.03), 30.0, 0, loc)
+            rec.write_pod_sample(serial, loc, rep, now)
+            handed += 1
+        n_pod += 1
+    while n_pose < int((now - t0) * 60):
+        rec.write_pose(PoseFrame.from_quat(quat, seq=n_pose, t_pose_s=n_pose / 60, t_host_s=now,
+                       root_pos_m=[0, 0.9, 2], root_vel_mps=[0, 0, 0], contact=[1, 0], confidence=0.9))
+        handed += 1
+        n_pose += 1
+    if now >= next_report:
+        st = rec.status()
+        print(handed, time.time_ns(), st.bytes_written, st.fsync_count, f"{st.fsync_total_s:.6f}",
+              f"{st.fsync_max_s:.6f}", flush=True)
+        next_report += 0.1
+    time.sleep(0.001)
+"""
+
+
+def test_sigkill_loses_at_most_half_a_second(tmp_path: Path) -> None:
+    folder = tmp_path / "rec"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER_SCRIPT, str(folder)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO,
+    )
+    reports: list[list[str]] = []
+    try:
+        assert proc.stdout is not None
+        t_start = time.monotonic()
+        while time.monotonic() - t_start < 3.0:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            reports.append(line.split())
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert len(reports) >= 20, (reports, proc.stderr.read() if proc.stderr else "")
+    handed, t_last_ns = int(reports[-1][0]), int(reports[-1][1])
+    t_first_ns = int(reports[0][1])
+    files = sorted(folder.glob("*.mcap"))
+    assert len(files) == 1
+    with pytest.raises(McapError):  # an unfinished file: the seeking reader refuses it
+        read_back(files[0])
+
+    out = tmp_path / "salvaged.mcap"
+    done = run_recover(str(files[0]), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "did not end cleanly" in done.stdout
+    messages = read_back(out)  # valid now
+    kept_end_ns = max(t for _, t, _ in messages)
+    loss_s = (t_last_ns - kept_end_ns) / 1e9
+    assert f"kept {len(messages)} messages" in done.stdout
+    assert loss_s <= 0.5, f"lost {loss_s:.3f} s of data"
+    assert len(messages) >= handed * 0.8  # most of what was handed over, not just a time stamp
+    topics = {topic for topic, _, _ in messages}
+    assert topics == {"/pods/sample", "/pose"}
+    pose_msgs = [json.loads(d) for t, _, d in messages if t == "/pose"]
+    assert [m["seq"] for m in pose_msgs] == list(range(len(pose_msgs)))  # nothing torn in the middle
+    span_s = (t_last_ns - t_first_ns) / 1e9
+    mb = int(reports[-1][2]) / 1e6
+    print(
+        f"\nSIGKILL loss {loss_s:.3f} s; kept {len(messages)} of {handed} handed; "
+        f"{handed / span_s:.0f} msg/s; {mb / span_s * 60:.2f} MB/min; "
+        f"fsync n={reports[-1][3]} total={float(reports[-1][4]) * 1e3:.2f} ms "
+        f"max={float(reports[-1][5]) * 1e3:.2f} ms"
+    )
+
+
+# --- 2. a real filesystem fills up ---------------------------------------------------------------------
+
+
+def _mount_tmpfs(where: Path, options: str) -> None:
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("needs root and mount(8) to mount a small tmpfs")
+    where.mkdir(parents=True, exist_ok=True)
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+
+
+def _umount(where: Path) -> None:
+    subprocess.run(["umount", str(where)], capture_output=True)
+
+
+def test_disk_full_stops_cleanly_and_capture_goes_on(tmp_path: Path) -> None:
+    card = tmp_path / "card"
+    _mount_tmpfs(card, "size=256k")
+    try:
+        rec = Recorder(card / "recordings", RecorderSettings(compression="none", fsync_interval_s=0.01))
+        capture_ticks = 0
+        for seq in range(20000):  # the capture loop: it must never see an exception
+            for i, loc in enumerate(LOCATIONS):
+                rec.write_pod_sample(f"pod{i}", loc, sample(seq), time.monotonic())
+            if seq % 3 == 0:
+                rec.write_pose(pose(seq // 3))
+            capture_ticks += 1
+            if rec.status().state != STATE_RECORDING and capture_ticks > seq:
+                break
+        st = rec.status()
+        assert st.state == STATE_DISK_FULL, st
+        assert "No space left" in st.last_error and str(card) in st.last_error
+        for seq in range(100):  # still capturing after the stop
+            rec.write_pod_sample("pod0", LOCATIONS[0], sample(seq), time.monotonic())
+            rec.write_pose(pose(seq))
+        after = rec.status()
+        assert after.dropped_messages == st.dropped_messages + 200
+        assert after.messages == st.messages
+        assert rec.close().state == STATE_DISK_FULL
+
+        out = tmp_path / "salvaged.mcap"
+        result = recover_mcap(st.path, out)  # type: ignore[arg-type]
+        assert not result.ended_cleanly
+        kept = read_back(out)
+        assert len(kept) == result.messages_kept
+        # everything but the chunk being written when the disk filled (16 KiB of ~280 B messages); the
+        # message whose write hit ENOSPC is counted as dropped but may have made it (+1)
+        assert st.messages - 70 <= result.messages_kept <= st.messages + 1, (
+            result.messages_kept,
+            st.messages,
+        )
+        assert st.bytes_written > 200_000
+    finally:
+        _umount(card)
+
+
+# --- 3. read-only and removed folders -------------------------------------------------------------------
+
+
+def test_read_only_folder_stops_with_clear_state(tmp_path: Path) -> None:
+    card = tmp_path / "ro"
+    _mount_tmpfs(card, "size=64k,ro")
+    try:
+        rec = Recorder(card / "recordings")
+        st = rec.status()
+        assert st.state == STATE_ERROR
+        assert "Read-only file system" in st.last_error and "recordings" in st.last_error
+        rec.write_pose(pose(0))
+        assert rec.status().dropped_messages == 1
+        assert rec.close().state == STATE_ERROR
+    finally:
+        _umount(card)
+
+
+def test_removed_folder_stops_with_clear_state(tmp_path: Path) -> None:
+    folder = tmp_path / "rec"
+    rec = Recorder(folder, RecorderSettings(fsync_interval_s=0.02))
+    rec.write_pose(pose(0))
+    shutil.rmtree(folder)  # the card was pulled, or someone cleaned up under us
+    t_end = time.monotonic() + 1.0
+    seq = 1
+    while rec.status().state == STATE_RECORDING and time.monotonic() < t_end:
+        rec.write_pose(pose(seq))
+        seq += 1
+        time.sleep(0.001)
+    st = rec.status()
+    assert st.state == STATE_ERROR
+    assert "removed" in st.last_error and str(folder) in st.last_error
+    rec.write_pose(pose(seq))
+    assert rec.status().dropped_messages >= 2
+
+
+def test_unencodable_message_is_a_counted_drop(tmp_path: Path) -> None:
+    with Recorder(tmp_path) as rec:
+        rec.write_pod_sample("pod0", LOCATIONS[0], sample(0, quat=(math.nan, 0.0, 0.0, 0.0)), 0.0)
+        rec.write_pod_sample("pod0", LOCATIONS[0], sample(1), 0.0)
+        st = rec.status()
+    assert st.dropped_messages == 1 and st.messages == 1 and "/pods/sample" in st.last_error
+    assert len(read_back(st.path)) == 1  # type: ignore[arg-type]
+
+
+def test_settings_reject_bad_values() -> None:
+    with pytest.raises(RecordingError, match="chunk_size_bytes"):
+        RecorderSettings(chunk_size_bytes=10)
+    with pytest.raises(RecordingError, match="compression"):
+        RecorderSettings(compression="brotli")
+
+
+# --- rotation: every file stands alone ----------------------------------------------------------------
+
+
+def test_rotation_repeats_metadata_and_each_file_is_valid(tmp_path: Path) -> None:
+    from edge.camera.source import StereoCalibration
+
+    cam = StereoCalibration(np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), 0.075, 640, 480)
+    rec = Recorder(tmp_path, RecorderSettings(rotate_after_s=0.15))
+    rec.write_metadata(camera_calibration=cam, model_name="sip-small", model_version={"onnx_sha": "abc"})
+    for seq in range(30):
+        rec.write_pose(pose(seq))
+        time.sleep(0.01)
+    st = rec.close()
+    assert st.state == STATE_CLOSED and len(st.files) >= 2
+    seqs: list[int] = []
+    for path in st.files:
+        messages = read_back(path)
+        topics = [t for t, _, _ in messages]
+        assert topics[:2] == ["/camera/calibration", "/model"], topics[:3]
+        assert json.loads(messages[1][2]) == {"name": "sip-small", "version": {"onnx_sha": "abc"}}
+        assert json.loads(messages[0][2])["baseline_m"] == 0.075
+        seqs += [json.loads(d)["seq"] for t, _, d in messages if t == "/pose"]
+    assert seqs == list(range(30))
+
+
+# --- 4. recover: not MCAP, and a complete file ---------------------------------------------------------
+
+
+def test_recover_refuses_a_file_that_is_not_mcap(tmp_path: Path) -> None:
+    bogus = tmp_path / "notes.mcap"
+    bogus.write_text("these are not the bytes you are looking for\n")
+    done = run_recover(str(bogus))
+    assert done.returncode == 1
+    assert "not an MCAP file" in done.stderr and str(bogus) in done.stderr
+    assert not (tmp_path / "notes.recovered.mcap").exists()
+
+
+def test_recover_keeps_everything_of_a_complete_file(tmp_path: Path) -> None:
+    from edge.camera.source import StereoKeypoints
+    from edge.perception.stage import LiftedKeypoints
+
+    with Recorder(tmp_path / "rec") as rec:
+        rec.write_metadata(model_name="m", model_version={"v": 1})
+        for seq in range(500):
+            rec.write_pod_sample(f"pod{seq % 6}", LOCATIONS[seq % 6], sample(seq), seq / 200)
+            if seq % 10 == 0:
+                xy = np.full((17, 2), 100.0 + seq)
+                conf = np.linspace(0, 1, 17)
+                rec.write_keypoints(
+                    StereoKeypoints(seq / 200, xy, conf, xy - 5, conf),
+                    LiftedKeypoints(seq / 200, np.ones((17, 3)), np.zeros((17, 3)), conf),
+                )
+                rec.write_pose(pose(seq // 10))
+    source = rec.status().path
+    assert source is not None
+    original = read_back(source)
+    assert len(original) == 1 + 500 + 50 * 3
+    done = run_recover(str(source))
+    assert done.returncode == 0, done.stderr
+    assert f"kept {len(original)} messages" in done.stdout and "source ended cleanly" in done.stdout
+    recovered = read_back(source.with_suffix(".recovered.mcap"))
+    assert recovered == original
