@@ -39,6 +39,7 @@ from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
+from edge.recording.writer import Recorder
 from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickLoopCounters, tick_loop
 from edge.synth.imu import write_raw_csv
 from edge.synth.scene import Scene, build_scene
@@ -67,6 +68,10 @@ def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         "--seconds", type=float, default=12.0, help="seconds of the bundled clip (4-12, default 12)"
     )
     p.add_argument("--udp", default=DEFAULT_ADDRESS, help=f"pose stream address (default {DEFAULT_ADDRESS})")
+    p.add_argument(
+        "--record", action="store_true",
+        help="also record every raw input and pose as MCAP in OUT/recordings (costs real-time headroom)",
+    )  # fmt: skip
     p.set_defaults(func=cmd_demo)
 
 
@@ -76,7 +81,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not 4.0 <= args.seconds <= 12.0:
         raise CliError(f"--seconds {args.seconds}: the bundled clip gives 4 to 12 s")
     args.out.mkdir(parents=True, exist_ok=True)
-    result = run_demo(args.out, args.seconds, udp_address=args.udp)
+    result = run_demo(args.out, args.seconds, udp_address=args.udp, record=args.record)
     print(format_summary(result))
     return 0
 
@@ -91,8 +96,10 @@ class SimCamera:
     """The simulated stereo camera and on-camera detector: frame k's detections are handed over at
     boot + t_k + CAMERA_LATENCY_S, lifted by the runtime's perception stage, into the mailbox."""
 
-    def __init__(self, scene: Scene, boot_s: float, mailbox: KeypointMailbox) -> None:
-        self.scene, self.boot_s, self.mailbox = scene, boot_s, mailbox
+    def __init__(
+        self, scene: Scene, boot_s: float, mailbox: KeypointMailbox, recorder: Recorder | None
+    ) -> None:
+        self.scene, self.boot_s, self.mailbox, self.recorder = scene, boot_s, mailbox, recorder
         self.calibration = StereoCalibration.from_rig(scene.rig)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-camera", daemon=True)
@@ -115,11 +122,18 @@ class SimCamera:
             detections = StereoKeypoints(
                 t_capture_s, obs.p2d_l_px[k], obs.conf_l[k], obs.p2d_r_px[k], obs.conf_r[k]
             )
-            self.mailbox.put(lift_detections(detections, self.calibration))
+            lifted = lift_detections(detections, self.calibration)
+            if self.recorder is not None:
+                self.recorder.write_keypoints(detections, lifted)
+            self.mailbox.put(lifted)
 
 
 def run_demo(
-    out_dir: Path, seconds: float, udp_address: str = DEFAULT_ADDRESS, model_dir: Path | None = None
+    out_dir: Path,
+    seconds: float,
+    udp_address: str = DEFAULT_ADDRESS,
+    model_dir: Path | None = None,
+    record: bool = False,
 ) -> dict:
     from edge.eval.fusion_methods import FUSION_MODEL_NAME
     from edge.fusion.inference import FusionModel, FusionModelError
@@ -140,7 +154,10 @@ def run_demo(
 
     sims: list[SimPod] = []
     mailbox = KeypointMailbox()
-    camera = SimCamera(scene, boot_s, mailbox)
+    # Every raw input and every pose (sipose recover). Off by default: encoding ~1,500 messages a second
+    # in this process takes the CPU the real-time loop needs (p50 latency 6 -> 24-65 ms measured here).
+    recorder = Recorder(out_dir / "recordings") if record else None
+    camera = SimCamera(scene, boot_s, mailbox, recorder)
     try:
         for i, ppm in enumerate(CLOCK_PPM):
             t_raw, gyr, acc = scene.streams.raws[i]
@@ -154,27 +171,35 @@ def run_demo(
             sims.append(sim.start())
         settings = ManagerSettings(urls=tuple(sim.url for sim in sims), scan_usb=False)
         with PodManager(settings, PodLocations()) as manager:
+            if recorder is not None:
+                manager.on_sample = recorder.write_pod_sample
             if not manager.wait_for_pods(len(sims), timeout_s=5.0 + BOOT_DELAY_S):
                 raise DemoError("the simulated pods did not attach within 6 s")
             camera.start()
-            result = _capture(manager, mailbox, scene, boot_s, model, out_dir, udp_address)
+            result = _capture(manager, mailbox, scene, boot_s, model, out_dir, udp_address, recorder)
             stats = manager.stats()
     finally:
         camera.stop()
         for sim in sims:
             sim.stop()
+        recording = recorder.close() if recorder is not None else None
     result["pods"] = [
         {"serial": s.serial, "location": s.location.name.lower(), "samples": s.samples,
          "missing_samples": s.missing_samples, "bad_reports": s.bad_reports, "reconnects": s.reconnects,
          "clock_ppm_fit": -s.clock_drift_ppm}
         for s in stats.values()
     ]  # fmt: skip
+    if recording is not None:
+        result["recording"] = {"files": [str(f) for f in recording.files], "messages": recording.messages,
+                               "dropped": recording.dropped_messages, "state": recording.state}  # fmt: skip
     result["keypoint_frames"] = {"received": mailbox.received, "dropped_unused": mailbox.dropped_unused}
     (out_dir / "summary.json").write_text(json.dumps(result, indent=2))
     return result
 
 
-def _capture(manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path, udp_address: str) -> dict:
+def _capture(
+    manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path, udp_address: str, recorder
+) -> dict:
     """Tick at the camera frames: calibrate on the T-pose (edge.runner), then run the pipeline."""
     ref0_s, ref1_s = scene.window("reference")
     collector = CalibrationCollector("demo", (boot_s + ref0_s + 0.2, boot_s + ref1_s))
@@ -191,10 +216,19 @@ def _capture(manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path
         for tick in loop:
             if pipeline is None:
                 session = collector.add(tick)
-                if session is not None:
-                    pipeline, calibration_info = _start_pipeline(session, scene, model, boot_s)
-                    pipeline.sinks.append(udp)
-                    bvh = BvhWriter(out_dir / "poses.bvh", pipeline.shape, TICK_HZ)
+                if session is None:
+                    continue
+                pipeline, calibration_info = _start_pipeline(session, scene, model, boot_s)
+                pipeline.sinks.append(udp)
+                bvh = BvhWriter(out_dir / "poses.bvh", pipeline.shape, TICK_HZ)
+                if recorder is not None:
+                    pipeline.sinks.append(recorder)
+                    recorder.write_metadata(
+                        calibration=session.calibration,
+                        camera_calibration=StereoCalibration.from_rig(scene.rig),
+                        model_name=model.onnx_path.name,
+                        model_version={k: model.meta.get(k) for k in ("code_version", "training_data")},
+                    )  # fmt: skip
                 continue
             pose = pipeline.step(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
             if pose is None:

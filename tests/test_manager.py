@@ -395,7 +395,10 @@ def test_tick_waits_for_the_samples_after_it_and_reports_their_arrival(tmp_path:
             for i, location in enumerate((BodyLocation.PELVIS, BodyLocation.HEAD), start=1)]  # fmt: skip
     try:
         settings = ManagerSettings(urls=tuple(s.url for s in sims), scan_usb=False)
+        seen: list[tuple[str, BodyLocation, int, float]] = []
         with PodManager(settings, PodLocations(path=tmp_path / "pods.json")) as manager:
+            # the recorder's hook: every accepted sample with its fitted host time
+            manager.on_sample = lambda serial, loc, report, t_s: seen.append((serial, loc, report.seq, t_s))
             assert manager.wait_for_pods(2, timeout_s=5.0)
             time.sleep(1.0)  # the clock fits settle
             t_tick_s = time.monotonic()
@@ -412,6 +415,12 @@ def test_tick_waits_for_the_samples_after_it_and_reports_their_arrival(tmp_path:
             assert not manager.wait_for_samples_after(start_s + 1.0, deadline_s=start_s + 0.05)
             assert 0.04 < time.monotonic() - start_s < 0.5
             assert all(t.arrived_s is None for t in manager.tick(start_s + 1.0).values())
+            stats = manager.stats()
+        assert {loc for _, loc, _, _ in seen} == {BodyLocation.PELVIS, BodyLocation.HEAD}
+        for serial in stats:
+            mine = [(seq, t_s) for s_, _, seq, t_s in seen if s_ == serial]
+            assert len(mine) >= stats[serial].samples - 2  # every accepted sample (a reader may be mid-call)
+            assert all(b[0] == a[0] + 1 for a, b in zip(mine, mine[1:], strict=False))
     finally:
         for sim in sims:
             sim.stop()

@@ -354,3 +354,16 @@ def test_recover_keeps_everything_of_a_complete_file(tmp_path: Path) -> None:
     assert f"kept {len(original)} messages" in done.stdout and "source ended cleanly" in done.stdout
     recovered = read_back(source.with_suffix(".recovered.mcap"))
     assert recovered == original
+
+
+def test_writes_are_queued_and_a_full_queue_drops_counted(tmp_path: Path) -> None:
+    # The recorder is a pipeline sink (send) and never blocks its callers: with a one-message queue and a
+    # burst of writes, the ones that do not fit are dropped and counted, the rest reach the file.
+    rec = Recorder(tmp_path, RecorderSettings(queue_messages=1))
+    for seq in range(200):
+        rec.send(pose(seq))
+    st = rec.close()
+    assert st.messages + st.dropped_messages == 200 and st.messages >= 1
+    assert "queue full" in st.last_error or st.dropped_messages == 0
+    kept = [topic for topic, _, _ in read_back(st.path)]  # type: ignore[arg-type]
+    assert kept.count("/pose") == st.messages

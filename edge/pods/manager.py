@@ -22,6 +22,7 @@ import logging
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -272,6 +273,9 @@ class PodManager:
         self._links: dict[str, threading.Thread] = {}  # url -> its reader thread
         self._stop = threading.Event()
         self._scanner: threading.Thread | None = None
+        # Called (serial, location, SampleReport, fitted host time s) for every accepted sample, from the
+        # reader threads: the recorder's hook. Must not block.
+        self.on_sample: Callable[[str, BodyLocation, SampleReport, float], None] | None = None
 
     # --- lifecycle -------------------------------------------------------------------------------------
 
@@ -552,23 +556,28 @@ class PodManager:
                 if not isinstance(report, SampleReport):
                     state.bad_by_reason["not_sample"] += 1
                     continue
-                self._accept(state, report, t_receive_s)
+                accepted = self._accept(state, report, t_receive_s)
+            listener = self.on_sample
+            if accepted is not None and listener is not None:
+                # Outside the lock: the recorder writes every raw sample as it was received and fitted.
+                listener(state.serial, self._location(state), report, accepted)
 
-    def _accept(self, state: _PodState, sample: SampleReport, t_receive_s: float) -> None:
-        """Sequence accounting, clock fit and buffering of one good sample (caller holds the lock)."""
+    def _accept(self, state: _PodState, sample: SampleReport, t_receive_s: float) -> float | None:
+        """Sequence accounting, clock fit and buffering of one good sample (caller holds the lock); its
+        fitted host time, or None for a duplicate or a late report (not buffered)."""
         if state.last_seq is not None:
             delta = (sample.seq - state.last_seq) % SEQ_MODULO
             went_back = delta >= SEQ_MODULO // 2
             pod_clock_back = sample.t_pod_us < state.last_t_pod_us
             if delta == 0 or sample.seq in state.recent_seqs:
                 state.counts.duplicates += 1
-                return
+                return None
             if went_back and SEQ_MODULO - delta <= LATE_WINDOW_SAMPLES and pod_clock_back:
                 # An earlier report arriving after a later one: it was counted missing, take that back.
                 state.counts.late += 1
                 state.counts.missing_samples -= 1
                 state.recent_seqs.append(sample.seq)
-                return
+                return None
             if went_back or pod_clock_back:
                 self._note_reboot(state, sample)
             else:
@@ -596,6 +605,7 @@ class PodManager:
                 self._new_sample.notify_all()
         if state.reboot_pending is not None and state.clock.span_s >= REBOOT_GAP_FIT_S:
             self._settle_reboot_gap(state)
+        return t_host_s
 
     def _note_reboot(self, state: _PodState, sample: SampleReport) -> None:
         # seq restarted, so the missing count cannot come from seq: it is estimated from the time gap

@@ -29,6 +29,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import queue
 import threading
 import time
 from collections.abc import Mapping
@@ -130,8 +131,13 @@ class RecorderSettings:
     rotate_after_s: float = 600.0  # a new file every 10 min
     compression: str = "zstd"  # "zstd", "lz4" or "none"
     file_prefix: str = "sipose"
+    # write_* only queue the message; a background thread encodes and writes it, so the pods' reader
+    # threads and the pipeline never wait on JSON or the card. A full queue drops (counted).
+    queue_messages: int = 20_000  # about 13 s at the kit's ~1,500 messages/s
 
     def __post_init__(self) -> None:
+        if self.queue_messages < 1:
+            raise RecordingError(f"queue_messages must be >= 1, got {self.queue_messages}")
         if self.chunk_size_bytes < 1024:
             raise RecordingError(f"chunk_size_bytes must be >= 1024, got {self.chunk_size_bytes}")
         if not self.fsync_interval_s >= 0:
@@ -220,8 +226,11 @@ class Recorder:
         self._fsync_count = 0
         self._fsync_total_s = 0.0
         self._fsync_max_s = 0.0
+        self._queue: queue.Queue[tuple[str, Any, int] | None] = queue.Queue(self.settings.queue_messages)
+        self._drainer = threading.Thread(target=self._drain, name="recorder", daemon=True)
         with self._lock:
             self._guard(self._start_file)
+        self._drainer.start()
 
     # --- the public write methods -------------------------------------------------------------------
 
@@ -266,6 +275,10 @@ class Recorder:
                 },
             )
 
+    def send(self, frame: Any) -> None:
+        """The pipeline's sink interface (edge.pipeline.PoseSink): record the pose."""
+        self.write_pose(frame)
+
     def write_pose(self, frame: Any) -> None:
         """One `PoseFrame`."""
         self._write(
@@ -302,6 +315,9 @@ class Recorder:
             self._write("/model", lambda: {"name": str(model_name), "version": dict(model_version or {})})
 
     def status(self) -> RecorderStatus:
+        """The state after every message queued so far (waits for the writer thread to catch up)."""
+        if self._drainer.is_alive():
+            self.flush()
         with self._lock:
             current = self._open.file.offset if self._open is not None else 0
             return RecorderStatus(
@@ -319,6 +335,10 @@ class Recorder:
 
     def close(self) -> RecorderStatus:
         """Finish the current file (a valid MCAP with its summary); later writes count as dropped."""
+        if self._drainer.is_alive():
+            self.flush()
+            self._queue.put(None)
+            self._drainer.join()
         with self._lock:
             if self._state == STATE_RECORDING:
                 self._guard(self._finish_file)
@@ -335,6 +355,29 @@ class Recorder:
     # --- internals ----------------------------------------------------------------------------------
 
     def _write(self, topic: str, payload: Any) -> None:
+        """Queue a message (payload: a function building its JSON-able dict, called on the writer thread)."""
+        try:
+            self._queue.put_nowait((topic, payload, time.time_ns()))
+        except queue.Full:
+            with self._lock:
+                self._dropped += 1
+                self._last_error = f"{topic}: recorder queue full ({self.settings.queue_messages} messages)"
+
+    def _drain(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                self._write_now(*item)
+            finally:
+                self._queue.task_done()
+
+    def flush(self) -> None:
+        """Wait until every queued message is written (or dropped)."""
+        self._queue.join()
+
+    def _write_now(self, topic: str, payload: Any, t_ns: int) -> None:
         try:
             data = json.dumps(payload(), allow_nan=False, separators=(",", ":")).encode()
         except (TypeError, ValueError, AttributeError) as exc:
@@ -342,7 +385,6 @@ class Recorder:
                 self._dropped += 1
                 self._last_error = f"{topic}: message not encodable ({exc})"
             return
-        t_ns = time.time_ns()
         with self._lock:
             if topic in METADATA_TOPICS:
                 self._metadata[topic] = data
