@@ -164,7 +164,7 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
 
     int8 = FusionModel.load(settings.model_name, precision="int8", model_dir=settings.model_dir)
     fp32 = FusionModel.load(settings.model_name, precision="fp32", model_dir=settings.model_dir)
-    use_shape = bool((int8.meta.get("model_config") or {}).get("use_shape", True))
+    use_shape = int8.use_shape
     frames = frame_inputs(inputs, use_shape=use_shape, camera=True)
     x = encode(frames, use_shape=use_shape)  # (T, N_INPUT)
 

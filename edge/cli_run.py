@@ -148,10 +148,9 @@ def run(config: RunConfig, stop: threading.Event) -> dict:
     from edge.body.shape import BodyShape
     from edge.calibration.store import save_calibration
     from edge.fusion.inference import FusionModel
-    from edge.fusion.step import FusionPipeline
     from edge.output.udp import UdpPoseSender
     from edge.output.vmc import VmcSender
-    from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings
+    from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
     from edge.pods.locations import PodLocations
     from edge.pods.manager import ManagerSettings, PodManager
     from edge.runner import CalibrationCollector, TickLoopCounters, tick_loop
@@ -194,12 +193,9 @@ def run(config: RunConfig, stop: threading.Event) -> dict:
                     cal = session.calibration
                     path = save_calibration(cal)
                     print(f"calibrated {cal.subject}: saved {path}", flush=True)
-                    shape = BodyShape(cal.bone_lengths_m)
                     if config.vmc:
-                        sinks.append(VmcSender(config.vmc, shape=shape))
-                    fusion = FusionPipeline(model, shape)
-                    fusion.reset()
-                    pipeline = Pipeline(cal, fusion, settings, sinks)
+                        sinks.append(VmcSender(config.vmc, shape=BodyShape(cal.bone_lengths_m)))
+                    pipeline = start_pipeline(cal, model, settings, sinks)
                     result["calibrated"] = True
                     continue
                 pipeline.step(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)

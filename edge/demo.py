@@ -26,16 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from edge.body.fk import forward_kinematics
-from edge.body.shape import BodyShape
 from edge.camera.source import StereoCalibration, StereoKeypoints
 from edge.demo_clip import DemoClip, load_demo_clip
 from edge.errors import SiposeError
 from edge.eval import metrics
-from edge.fusion.step import FusionPipeline
 from edge.mocap.bvh_write import BvhWriter
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
 from edge.perception.stage import lift_detections
-from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings
+from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
@@ -255,9 +253,6 @@ def _capture(
 
 def _start_pipeline(session, scene: Scene, model, boot_s: float) -> tuple[Pipeline, dict]:
     cal = session.calibration
-    use_shape = bool((model.meta.get("model_config") or {}).get("use_shape", True))
-    fusion = FusionPipeline(model, BodyShape(cal.bone_lengths_m), use_shape)
-    fusion.reset()
     info = {
         "tpose_detected_at_s": session.detected_at_s - boot_s,
         "bone_length_error_mm_mean": float(
@@ -265,7 +260,7 @@ def _start_pipeline(session, scene: Scene, model, boot_s: float) -> tuple[Pipeli
         ),
         "residuals": cal.residuals,
     }
-    return Pipeline(cal, fusion, PIPELINE_SETTINGS), info
+    return start_pipeline(cal, model, PIPELINE_SETTINGS), info
 
 
 def _score(scene, pipeline, calibration_info, frames, rot, root, latency_ms, udp, out_dir) -> dict:

@@ -197,7 +197,21 @@ class Pipeline:
         return pose
 
 
+def start_pipeline(
+    calibration: Calibration,
+    model,
+    settings: PipelineSettings | None = None,
+    sinks: list[PoseSink] | None = None,
+) -> Pipeline:
+    """The pipeline for a fresh calibration: the subject's shape, the model's recurrent state zeroed, the
+    tracker starting from the first camera measurement."""
+    fusion = FusionPipeline(model, BodyShape(calibration.bone_lengths_m))
+    fusion.reset()
+    return Pipeline(calibration, fusion, settings or PipelineSettings(), list(sinks or []))
+
+
 __all__ = [
+    "start_pipeline",
     "KeypointMailbox",
     "Pipeline",
     "PipelineCounters",

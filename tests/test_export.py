@@ -150,7 +150,7 @@ def test_shipped_int8_is_within_tolerance_of_fp32_on_real_inputs(name: str) -> N
     motion = load_motion(shared_data_dir() / "mocap" / "cmu_mb" / "02" / "02_05.bvh")  # a held-back subject
     session = synthesize_session(motion, ("stereo",), 0, "int8", SynthSettings())
     fp32 = FusionModel.load(name, precision="fp32")
-    use_shape = bool(fp32.meta["model_config"]["use_shape"])
+    use_shape = fp32.use_shape
     x = encoding.encode(frame_inputs(_inputs_for(session, "stereo"), use_shape, True), use_shape=use_shape)
     y_fp32 = fp32.run_sequence(x.astype(np.float32))
     y_int8 = FusionModel.load(name, precision="int8").run_sequence(x.astype(np.float32))

@@ -32,7 +32,7 @@ from edge.output.osc import (
     timetag_from_unix_s,
     unix_s_from_timetag,
 )
-from edge.output.pose import PoseFlags, PoseFrame, world_pose_from_camera
+from edge.output.pose import PoseFlags, PoseFrame
 from edge.output.udp import (
     POSE_DATAGRAM_BYTES,
     PoseDecodeError,
@@ -54,7 +54,6 @@ from edge.output.vmc import (
     unity_from_smpl_quat,
     vmc_messages,
 )
-from edge.synth.stereo import look_at
 
 REPO = Path(__file__).resolve().parents[1]
 F32_TOL = 1e-5
@@ -179,28 +178,6 @@ def test_pose_frame_validates():
             PoseFrame(**{**fields, key: value})
     # Unknown flag bits are dropped (a newer sender's bits mean nothing here).
     assert PoseFrame(**{**fields, "flags": 0x8001}).flags == PoseFlags.CAMERA_DROPOUT
-
-
-def test_world_pose_from_camera_inverts_the_camera_alignment():
-    rng = np.random.default_rng(6)
-    camera = look_at([1.0, 1.4, -3.0], [0.0, 1.0, 0.0])
-    rot_world = random_rotation(rng, N_JOINTS)
-    pos_world_m, vel_world_mps = np.array([0.3, 0.95, 0.4]), np.array([1.0, 0.0, -0.5])
-    rot_cam = rot_world.copy()
-    rot_cam[0] = camera.rot_camera_from_world @ rot_world[0]
-    rot, pos, vel = world_pose_from_camera(
-        rot_cam,
-        camera.to_camera(pos_world_m),
-        camera.rot_camera_from_world @ vel_world_mps,
-        camera.rot_camera_from_world,
-        camera.t_camera_from_world_m,
-    )
-    np.testing.assert_allclose(rot, rot_world, atol=1e-12)
-    np.testing.assert_allclose(pos, pos_world_m, atol=1e-12)
-    np.testing.assert_allclose(vel, vel_world_mps, atol=1e-12)
-
-
-# ---- UDP sending -------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("encoding", ["binary", "json"])

@@ -164,8 +164,7 @@ class FusionMethod:
 
     def use_shape(self) -> bool:
         """Whether the model was trained with the shape input (its NAME.json's model_config)."""
-        config = self.model().meta.get("model_config") or {}  # type: ignore[attr-defined]
-        return bool(config.get("use_shape", True))
+        return bool(self.model().use_shape)  # type: ignore[attr-defined]
 
     def run(self, inputs: EvalInputs) -> Prediction:
         result = run_fusion(self.model(), inputs, self.use_shape(), self.camera, self.tracker_settings)

@@ -184,6 +184,8 @@ class FusionModel:
         self.n_input = _meta_int(meta, "n_input", onnx_path)
         self.n_output = _meta_int(meta, "n_output", onnx_path)
         self.n_state = _meta_int(meta, "n_state", onnx_path)
+        # Trained with the body-shape input (else the mean-body ablation); from NAME.json's model_config.
+        self.use_shape = bool((meta.get("model_config") or {}).get("use_shape", True))
         self._check_graph()
         self._x = np.zeros((1, self.n_input), dtype=np.float32)  # (1, N_INPUT) reused every step
         self._state = np.zeros((1, self.n_state), dtype=np.float32)  # (1, N_STATE)

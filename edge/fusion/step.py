@@ -45,12 +45,13 @@ class FusionPipeline:
         self,
         model,
         shape: BodyShape,
-        use_shape: bool = True,
+        use_shape: bool | None = None,
         tracker_settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS,
     ) -> None:
+        """`use_shape` None: as the model was trained (FusionModel.use_shape)."""
         self.model = model
-        self.use_shape = use_shape
-        self.shape = shape if use_shape else MEAN_BODY
+        self.use_shape = bool(getattr(model, "use_shape", True) if use_shape is None else use_shape)
+        self.shape = shape if self.use_shape else MEAN_BODY
         self.tracker = RootTracker(tracker_settings)
         self._feet_prev_camera_m: np.ndarray | None = None
 

@@ -1,7 +1,8 @@
 """`PoseFrame`: one frame of the pipeline's result, as every live-output sink sends it.
 
 Frames: the WORLD frame of the body model (Y up, metres; edge.body.skeleton), not the camera frame the
-network works in; `world_pose_from_camera` converts. `rot_local[0]` is the pelvis's global orientation
+network works in (the pipeline converts the root; joint 0 comes from the pelvis pod, already in the
+world). `rot_local[0]` is the pelvis's global orientation
 (rot_world_from_pelvis), `rot_local[j]` for j > 0 the rotation of joint j relative to its parent
 (rot_parent_from_joint), SMPL's pose parameters as matrices. Times: `t_pose_s` is when the frame's data
 was sampled, on the pipeline (pod) clock; `t_host_s` when the frame was produced, on the host's clock.
@@ -102,29 +103,3 @@ def _array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
         raise OutputError(f"{name} has non-finite values")
     arr.setflags(write=False)
     return arr
-
-
-def world_pose_from_camera(
-    rot_local_camera: np.ndarray,
-    root_pos_camera_m: np.ndarray,
-    root_vel_camera_mps: np.ndarray,
-    rot_camera_from_world: np.ndarray,
-    t_camera_from_world_m: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The network's / tracker's camera-frame result (edge.fusion.encoding.FrameOutputs) in the world frame.
-
-    rot_local_camera (24, 3, 3) has joint 0 = rot_camera_from_root; the other joints are relative to their
-    parent and do not depend on the frame. The camera alignment is p_camera = R p_world + t, so
-    p_world = R^T (p_camera - t) and velocities rotate only. Returns (rot_local, root_pos_m, root_vel_mps).
-    """
-    rot_local = np.array(rot_local_camera, dtype=np.float64)
-    rot_cw = np.asarray(rot_camera_from_world, dtype=np.float64)
-    if rot_local.shape != (N_JOINTS, 3, 3) or rot_cw.shape != (3, 3):
-        raise OutputError(
-            f"rot_local_camera {rot_local.shape} / rot_camera_from_world {rot_cw.shape}, "
-            f"expected ({N_JOINTS}, 3, 3) / (3, 3)"
-        )
-    rot_local[0] = rot_cw.T @ rot_local[0]
-    root_pos_m = rot_cw.T @ (np.asarray(root_pos_camera_m, dtype=np.float64) - t_camera_from_world_m)
-    root_vel_mps = rot_cw.T @ np.asarray(root_vel_camera_mps, dtype=np.float64)
-    return rot_local, root_pos_m, root_vel_mps
