@@ -21,6 +21,8 @@ from mcap.reader import make_reader
 from edge.output.pose import PoseFrame
 from edge.pods.protocol import BodyLocation, SampleFlags, SampleReport
 from edge.recording import RecordingError
+from edge.recording.process import RecorderProcess
+from edge.recording.reader import read_recording
 from edge.recording.recover import recover_mcap
 from edge.recording.writer import (
     STATE_CLOSED,
@@ -99,9 +101,11 @@ import sys, time
 import numpy as np
 from edge.output.pose import PoseFrame
 from edge.pods.protocol import BodyLocation, SampleFlags, SampleReport
+from edge.recording.process import RecorderProcess
 from edge.recording.writer import Recorder, RecorderSettings
 
-rec = Recorder(sys.argv[1], RecorderSettings())
+rec = (RecorderProcess if sys.argv[2] == "process" else Recorder)(sys.argv[1], RecorderSettings())
+child = getattr(rec, "pid", 0)
 pods = [(f"pod{i}", loc) for i, loc in enumerate(l for l in BodyLocation if l != BodyLocation.UNASSIGNED)]
 quat = np.tile([1.0, 0.0, 0.0, 0.0], (24, 1))
 t0 = time.monotonic()
@@ -124,34 +128,53 @@ while True:
     if now >= next_report:
         st = rec.status()
         print(handed, time.time_ns(), st.bytes_written, st.fsync_count, f"{st.fsync_total_s:.6f}",
-              f"{st.fsync_max_s:.6f}", flush=True)
+              f"{st.fsync_max_s:.6f}", st.state, child, flush=True)
         next_report += 0.1
     time.sleep(0.001)
 """
 
 
-def test_sigkill_loses_at_most_half_a_second(tmp_path: Path) -> None:
-    folder = tmp_path / "rec"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", WRITER_SCRIPT, str(folder)],
+def _start_writer(folder: Path, kind: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-c", WRITER_SCRIPT, str(folder), kind],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         cwd=REPO,
     )
+
+
+def _read_reports(proc: subprocess.Popen[str], seconds: float) -> list[list[str]]:
+    assert proc.stdout is not None
     reports: list[list[str]] = []
+    t_start = time.monotonic()
+    while time.monotonic() - t_start < seconds:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        reports.append(line.split())
+    return reports
+
+
+@pytest.mark.parametrize("kind", ["thread", "process"])
+def test_sigkill_loses_at_most_half_a_second(tmp_path: Path, kind: str) -> None:
+    """SIGKILL the process that writes the file (the capture process itself, or the appliance's own
+    recording process while capture goes on): `sipose recover` keeps all but at most 0.5 s."""
+    folder = tmp_path / "rec"
+    proc = _start_writer(folder, kind)
+    after_kill: list[list[str]] = []
     try:
-        assert proc.stdout is not None
-        t_start = time.monotonic()
-        while time.monotonic() - t_start < 3.0:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            reports.append(line.split())
+        reports = _read_reports(proc, 3.0)
+        if kind == "process":
+            os.kill(int(reports[-1][7]), signal.SIGKILL)  # the recording process, not the capture
+            after_kill = _read_reports(proc, 1.0)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     assert len(reports) >= 20, (reports, proc.stderr.read() if proc.stderr else "")
+    if kind == "process":  # capture went on, and it says the recording stopped
+        assert len(after_kill) >= 5 and int(after_kill[-1][0]) > int(reports[-1][0])
+        assert after_kill[-1][6] == STATE_ERROR
     handed, t_last_ns = int(reports[-1][0]), int(reports[-1][1])
     t_first_ns = int(reports[0][1])
     files = sorted(folder.glob("*.mcap"))
@@ -176,11 +199,46 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path: Path) -> None:
     span_s = (t_last_ns - t_first_ns) / 1e9
     mb = int(reports[-1][2]) / 1e6
     print(
-        f"\nSIGKILL loss {loss_s:.3f} s; kept {len(messages)} of {handed} handed; "
+        f"\nSIGKILL ({kind}) loss {loss_s:.3f} s; kept {len(messages)} of {handed} handed; "
         f"{handed / span_s:.0f} msg/s; {mb / span_s * 60:.2f} MB/min; "
         f"fsync n={reports[-1][3]} total={float(reports[-1][4]) * 1e3:.2f} ms "
         f"max={float(reports[-1][5]) * 1e3:.2f} ms"
     )
+
+
+def test_killed_capture_process_leaves_a_finished_file(tmp_path: Path) -> None:
+    """The capture process dies; its recording process reads end-of-file and finishes the file."""
+    folder = tmp_path / "rec"
+    proc = _start_writer(folder, "process")
+    try:
+        reports = _read_reports(proc, 1.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    child = int(reports[-1][7])
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and Path(f"/proc/{child}").exists():
+        time.sleep(0.05)
+    files = sorted(folder.glob("*.mcap"))
+    messages = read_back(files[0])  # the seeking reader accepts it: finished
+    assert len(messages) >= int(reports[-1][0]) * 0.8
+
+
+def test_recorder_process_round_trip_and_status(tmp_path: Path) -> None:
+    with RecorderProcess(tmp_path) as rec:
+        for i in range(300):
+            rec.write_pod_sample("pod0", BodyLocation.PELVIS, sample(i), i / 200)
+        rec.write_pose(pose(0))
+        rec.write_pod_sample("pod0", BodyLocation.PELVIS, sample(300, quat=(math.nan, 0.0, 0.0, 0.0)), 1.5)
+        rec.flush()
+        time.sleep(0.4)
+        live = rec.status()
+    final = rec.status()
+    assert live.state == STATE_RECORDING and live.path is not None
+    assert final.state == STATE_CLOSED and final.messages == 301 and final.dropped_messages == 1
+    got = read_recording(final.files[0])
+    assert got.pods["PELVIS"].seq.tolist() == list(range(300)) and len(got.poses) == 1
+    assert got.end.ended_cleanly
 
 
 # --- 2. a real filesystem fills up ---------------------------------------------------------------------

@@ -1,26 +1,20 @@
 """Salvage an MCAP file whose writer never finished (killed, power cut, disk full) into a valid one.
 
-mcap 1.6's `make_reader` refuses such a file (no summary, a torn last record); `StreamReader` yields
-every complete record, chunks included, until it meets the tear and raises `EndOfFile`. So: stream the
-source, copy schemas, channels and messages into a fresh `Writer`, stop at the first record that does
-not read, and say how the source ended.
+Walks the source with edge.recording.reader.stream_records (every complete record, chunks included, up to
+the tear), copies schemas, channels and messages into a fresh `Writer`, and says how the source ended.
 """
 
 from __future__ import annotations
 
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError
-from mcap.records import Channel, Footer, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Schema
 from mcap.writer import Writer
 
 from edge.recording import RecordingError
-
-_RECORD_SIZE_LIMIT = 256 * 2**20  # a torn length field must not make us allocate gigabytes
+from edge.recording.reader import StreamEnd, open_checked, stream_records
 
 
 @dataclass
@@ -53,45 +47,28 @@ def recover_mcap(source: str | os.PathLike[str], out: str | os.PathLike[str] | N
     """Copy every complete message of `source` (with its schema and channel) into a new valid MCAP."""
     source = Path(source)
     out = Path(out) if out is not None else default_output_path(source)
-    if not source.is_file():
-        raise RecordingError(f"{source}: no such file")
+    open_checked(source)
     if out.resolve() == source.resolve():
         raise RecordingError(f"{out}: the output must not be the file being recovered")
-    with source.open("rb") as f:
-        magic = f.read(8)
-    if magic != b"\x89MCAP0\r\n":
-        raise RecordingError(f"{source}: not an MCAP file (it starts with {magic[:8]!r}, not the MCAP magic)")
 
     result = RecoverResult(source, out)
+    end = StreamEnd()
     tmp = out.with_name(out.name + ".part")
     with source.open("rb") as src, tmp.open("wb") as dst:
         writer = Writer(dst)
         writer.start(profile="sipose", library="sipose recover")
-        _copy(StreamReader(src, validate_crcs=True, record_size_limit=_RECORD_SIZE_LIMIT), writer, result)
+        _copy(stream_records(src, end), writer, result)
         writer.finish()
+    result.ended_cleanly, result.stop_reason = end.ended_cleanly, end.stop_reason
     os.replace(tmp, out)
     return result
 
 
-def _copy(reader: StreamReader, writer: Writer, result: RecoverResult) -> None:
+def _copy(records, writer: Writer, result: RecoverResult) -> None:
     schema_ids: dict[int, int] = {0: 0}  # source id -> output id (0: no schema)
     channel_ids: dict[int, int] = {}
     channel_topics: dict[int, str] = {}
-    records = reader.records
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            return
-        except (EndOfFile, struct.error):  # struct.error: a fixed-size field cut short
-            result.stop_reason = "the file ends inside a record (the writer did not finish)"
-            return
-        except InvalidMagic:
-            result.stop_reason = "the closing magic is missing or damaged"
-            return
-        except (McapError, ValueError, KeyError, IndexError) as exc:  # CRC, torn fields
-            result.stop_reason = f"a damaged record: {exc}"
-            return
+    for record in records:
         if isinstance(record, Schema) and record.id not in schema_ids:
             schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
         elif isinstance(record, Channel) and record.id not in channel_ids:
@@ -101,8 +78,6 @@ def _copy(reader: StreamReader, writer: Writer, result: RecoverResult) -> None:
             channel_topics[record.id] = record.topic
         elif isinstance(record, Message):
             _copy_message(record, writer, channel_ids, channel_topics, result)
-        elif isinstance(record, Footer):
-            result.ended_cleanly = True
 
 
 def _copy_message(

@@ -32,12 +32,13 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from edge.recording import RecordingError
@@ -207,7 +208,109 @@ class _Open:
     t_opened_s: float = 0.0
 
 
-class Recorder:
+def encode_message(topic: str, payload: Any) -> bytes:
+    """A message's JSON bytes (orjson writes numpy arrays directly); ValueError when it is not valid."""
+    data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
+    # orjson writes NaN/inf as null; no field of the sample, keypoint and pose schemas may be null, so a
+    # null there is a non-finite value: not a valid message.
+    if topic not in METADATA_TOPICS and b"null" in data:
+        raise ValueError("a non-finite number")
+    return data
+
+
+def pod_sample_message(serial: str, location: object, report: Any, t_host_s: float) -> dict[str, Any]:
+    return {
+        "serial": str(serial),
+        "location": getattr(location, "name", str(location)),
+        "seq": int(report.seq),
+        "t_pod_us": int(report.t_pod_us),
+        "t_host_s": float(t_host_s),
+        "flags": int(report.flags),
+        "quat_world_from_sensor_wxyz": _list(report.quat_world_from_sensor),
+        "acc_world_mps2": _list(report.acc_world_mps2),
+        "gyr_sensor_rps": _list(report.gyr_sensor_rps),
+    }
+
+
+def keypoints2d_message(detections: Any) -> dict[str, Any]:
+    return {
+        "t_host_s": float(detections.t_host_s),
+        "xy_l_px": _list(detections.xy_l_px),
+        "conf_l": _list(detections.conf_l),
+        "xy_r_px": _list(detections.xy_r_px),
+        "conf_r": _list(detections.conf_r),
+    }
+
+
+def keypoints3d_message(lifted: Any) -> dict[str, Any]:
+    return {
+        "t_capture_s": float(lifted.t_capture_s),
+        "p_c_m": _list(lifted.p_c_m),
+        "p_r_m": _list(lifted.p_r_m),
+        "conf": _list(lifted.conf),
+    }
+
+
+def pose_message(frame: Any) -> dict[str, Any]:
+    return {
+        "seq": int(frame.seq),
+        "t_pose_s": float(frame.t_pose_s),
+        "t_host_s": float(frame.t_host_s),
+        "quat_local_wxyz": _list(frame.quat_local_wxyz()),
+        "root_pos_m": _list(frame.root_pos_m),
+        "root_vel_mps": _list(frame.root_vel_mps),
+        "contact": _list(frame.contact),
+        "confidence": float(frame.confidence),
+        "flags": int(frame.flags),
+        "latency_ms": float(frame.latency_ms),
+    }
+
+
+class RecordingSink:
+    """The write interface every recorder offers (in this process, or in its own: edge.recording.process).
+    Each write_* hands `_submit` the topic and a function that builds the message's JSON-able dict."""
+
+    def _submit(self, topic: str, payload: Callable[[], Any]) -> None:
+        raise NotImplementedError
+
+    def write_pod_sample(self, serial: str, location: object, report: Any, t_host_s: float) -> None:
+        """One `SampleReport` of pod `serial` at `location` (a BodyLocation or its name)."""
+        self._submit("/pods/sample", lambda: pod_sample_message(serial, location, report, t_host_s))
+
+    def write_keypoints(self, detections: Any = None, lifted: Any = None) -> None:
+        """A camera frame's `StereoKeypoints` and / or its `LiftedKeypoints`."""
+        if detections is not None:
+            self._submit("/camera/keypoints2d", lambda: keypoints2d_message(detections))
+        if lifted is not None:
+            self._submit("/camera/keypoints3d", lambda: keypoints3d_message(lifted))
+
+    def send(self, frame: Any) -> None:
+        """The pipeline's sink interface (edge.pipeline.PoseSink): record the pose."""
+        self.write_pose(frame)
+
+    def write_pose(self, frame: Any) -> None:
+        """One `PoseFrame`."""
+        self._submit("/pose", lambda: pose_message(frame))
+
+    def write_metadata(
+        self,
+        *,
+        calibration: Any = None,
+        camera_calibration: Any = None,
+        model_name: str | None = None,
+        model_version: Mapping[str, Any] | None = None,
+    ) -> None:
+        """The session's context: a `Calibration`, a `StereoCalibration`, the model's name and version
+        info. Each is written now and again at the start of every later file."""
+        if calibration is not None:
+            self._submit("/calibration", calibration.to_document)
+        if camera_calibration is not None:
+            self._submit("/camera/calibration", camera_calibration.to_json)
+        if model_name is not None:
+            self._submit("/model", lambda: {"name": str(model_name), "version": dict(model_version or {})})
+
+
+class Recorder(RecordingSink):
     """Writes one session into `folder` (see the module header). Thread-safe; never raises on I/O."""
 
     def __init__(self, folder: str | os.PathLike[str], settings: RecorderSettings | None = None) -> None:
@@ -231,88 +334,6 @@ class Recorder:
         with self._lock:
             self._guard(self._start_file)
         self._drainer.start()
-
-    # --- the public write methods -------------------------------------------------------------------
-
-    def write_pod_sample(self, serial: str, location: object, report: Any, t_host_s: float) -> None:
-        """One `SampleReport` of pod `serial` at `location` (a BodyLocation or its name)."""
-        self._write(
-            "/pods/sample",
-            lambda: {
-                "serial": str(serial),
-                "location": getattr(location, "name", str(location)),
-                "seq": int(report.seq),
-                "t_pod_us": int(report.t_pod_us),
-                "t_host_s": float(t_host_s),
-                "flags": int(report.flags),
-                "quat_world_from_sensor_wxyz": [float(v) for v in report.quat_world_from_sensor],
-                "acc_world_mps2": [float(v) for v in report.acc_world_mps2],
-                "gyr_sensor_rps": [float(v) for v in report.gyr_sensor_rps],
-            },
-        )
-
-    def write_keypoints(self, detections: Any = None, lifted: Any = None) -> None:
-        """A camera frame's `StereoKeypoints` and / or its `LiftedKeypoints`."""
-        if detections is not None:
-            self._write(
-                "/camera/keypoints2d",
-                lambda: {
-                    "t_host_s": float(detections.t_host_s),
-                    "xy_l_px": _list(detections.xy_l_px),
-                    "conf_l": _list(detections.conf_l),
-                    "xy_r_px": _list(detections.xy_r_px),
-                    "conf_r": _list(detections.conf_r),
-                },
-            )
-        if lifted is not None:
-            self._write(
-                "/camera/keypoints3d",
-                lambda: {
-                    "t_capture_s": float(lifted.t_capture_s),
-                    "p_c_m": _list(lifted.p_c_m),
-                    "p_r_m": _list(lifted.p_r_m),
-                    "conf": _list(lifted.conf),
-                },
-            )
-
-    def send(self, frame: Any) -> None:
-        """The pipeline's sink interface (edge.pipeline.PoseSink): record the pose."""
-        self.write_pose(frame)
-
-    def write_pose(self, frame: Any) -> None:
-        """One `PoseFrame`."""
-        self._write(
-            "/pose",
-            lambda: {
-                "seq": int(frame.seq),
-                "t_pose_s": float(frame.t_pose_s),
-                "t_host_s": float(frame.t_host_s),
-                "quat_local_wxyz": _list(frame.quat_local_wxyz()),
-                "root_pos_m": _list(frame.root_pos_m),
-                "root_vel_mps": _list(frame.root_vel_mps),
-                "contact": _list(frame.contact),
-                "confidence": float(frame.confidence),
-                "flags": int(frame.flags),
-                "latency_ms": float(frame.latency_ms),
-            },
-        )
-
-    def write_metadata(
-        self,
-        *,
-        calibration: Any = None,
-        camera_calibration: Any = None,
-        model_name: str | None = None,
-        model_version: Mapping[str, Any] | None = None,
-    ) -> None:
-        """The session's context: a `Calibration`, a `StereoCalibration`, the model's name and version
-        info. Each is written now and again at the start of every later file."""
-        if calibration is not None:
-            self._write("/calibration", calibration.to_document)
-        if camera_calibration is not None:
-            self._write("/camera/calibration", camera_calibration.to_json)
-        if model_name is not None:
-            self._write("/model", lambda: {"name": str(model_name), "version": dict(model_version or {})})
 
     def status(self) -> RecorderStatus:
         """The state after every message queued so far (waits for the writer thread to catch up)."""
@@ -354,14 +375,22 @@ class Recorder:
 
     # --- internals ----------------------------------------------------------------------------------
 
-    def _write(self, topic: str, payload: Any) -> None:
+    def _submit(self, topic: str, payload: Any) -> None:
         """Queue a message (payload: a function building its JSON-able dict, called on the writer thread)."""
+        self._enqueue((topic, payload, time.time_ns()))
+
+    def write_encoded(self, topic: str, data: bytes, t_ns: int) -> None:
+        """Queue a message already encoded (encode_message) and stamped (unix ns), as a recorder in another
+        process hands it over."""
+        self._enqueue((topic, data, t_ns))
+
+    def _enqueue(self, item: tuple[str, Any, int]) -> None:
         try:
-            self._queue.put_nowait((topic, payload, time.time_ns()))
+            self._queue.put_nowait(item)
         except queue.Full:
             with self._lock:
                 self._dropped += 1
-                self._last_error = f"{topic}: recorder queue full ({self.settings.queue_messages} messages)"
+                self._last_error = f"{item[0]}: recorder queue full ({self.settings.queue_messages} messages)"
 
     def _drain(self) -> None:
         while True:
@@ -379,7 +408,7 @@ class Recorder:
 
     def _write_now(self, topic: str, payload: Any, t_ns: int) -> None:
         try:
-            data = json.dumps(payload(), allow_nan=False, separators=(",", ":")).encode()
+            data = payload if isinstance(payload, bytes) else encode_message(topic, payload())
         except (TypeError, ValueError, AttributeError) as exc:
             with self._lock:
                 self._dropped += 1
@@ -489,5 +518,6 @@ class Recorder:
                 pass
 
 
-def _list(value: Any) -> Any:
-    return np.asarray(value, dtype=np.float64).tolist()
+def _list(value: Any) -> np.ndarray:
+    """An array orjson writes as nested JSON lists (non-finite values become null, which readers reject)."""
+    return np.ascontiguousarray(value, dtype=np.float64)

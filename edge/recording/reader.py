@@ -1,0 +1,249 @@
+"""Reading a recording back: every message of one MCAP file (finished or not), as arrays per topic.
+
+`stream_records` is the one tolerant walk over an MCAP file's records that `sipose recover`, `replay` and
+`export` share: mcap 1.6's `make_reader` refuses a file whose writer never finished, `StreamReader` yields
+every complete record until the tear; the walk stops there and says why.
+
+`read_recording` decodes the sipose topics (edge.recording.writer's table) into a `Recording`: the pods'
+raw samples per body location, the camera's 2D and lifted keypoints, the metadata (the calibration, the
+camera calibration, the model) as they were last written, and the poses.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.records import Channel, Footer, Message, Schema
+from mcap.stream_reader import StreamReader
+
+from edge.errors import SiposeError
+from edge.recording import RecordingError
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_RECORD_SIZE_LIMIT = 256 * 2**20  # a torn length field must not make us allocate gigabytes
+
+
+@dataclass
+class StreamEnd:
+    """How a walk over a file ended: cleanly (footer and closing magic), or why it stopped early."""
+
+    ended_cleanly: bool = False
+    stop_reason: str = ""
+
+
+def open_checked(path: str | os.PathLike[str]) -> Path:
+    """`path` as a Path, after checking it is a file that starts with the MCAP magic."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such file")
+    with path.open("rb") as f:
+        magic = f.read(len(MCAP_MAGIC))
+    if magic != MCAP_MAGIC:
+        raise RecordingError(f"{path}: not an MCAP file (it starts with {magic!r}, not the MCAP magic)")
+    return path
+
+
+def stream_records(src, end: StreamEnd) -> Iterator[Schema | Channel | Message]:
+    """Every complete Schema, Channel and Message of the open binary file `src`, in file order; `end` is
+    filled in when the walk stops (at the footer, or at the first record that does not read)."""
+    records = StreamReader(src, validate_crcs=True, record_size_limit=_RECORD_SIZE_LIMIT).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except (EndOfFile, struct.error):  # struct.error: a fixed-size field cut short
+            end.stop_reason = "the file ends inside a record (the writer did not finish)"
+            return
+        except InvalidMagic:
+            end.stop_reason = "the closing magic is missing or damaged"
+            return
+        except (McapError, ValueError, KeyError, IndexError) as exc:  # CRC, torn fields
+            end.stop_reason = f"a damaged record: {exc}"
+            return
+        if isinstance(record, (Schema, Channel, Message)):
+            yield record
+        elif isinstance(record, Footer):
+            end.ended_cleanly = True
+
+
+def iter_messages(
+    path: str | os.PathLike[str], end: StreamEnd | None = None
+) -> Iterator[tuple[str, int, bytes]]:
+    """(topic, log_time_ns, payload bytes) of every complete message of the file at `path`."""
+    end = end if end is not None else StreamEnd()
+    topics: dict[int, str] = {}
+    with open_checked(path).open("rb") as src:
+        for record in stream_records(src, end):
+            if isinstance(record, Channel):
+                topics.setdefault(record.id, record.topic)
+            elif isinstance(record, Message) and record.channel_id in topics:
+                yield topics[record.channel_id], record.log_time, record.data
+
+
+@dataclass(frozen=True)
+class PodTrack:
+    """One pod's recorded samples, in the order received (N of them); t_host_s as the clock fit stood."""
+
+    serial: str
+    location: str  # BodyLocation name
+    seq: np.ndarray  # (N,) int
+    t_pod_us: np.ndarray  # (N,) int
+    t_host_s: np.ndarray  # (N,)
+    flags: np.ndarray  # (N,) int
+    quat_world_from_sensor: np.ndarray  # (N, 4) wxyz
+    acc_world_mps2: np.ndarray  # (N, 3)
+    gyr_sensor_rps: np.ndarray  # (N, 3)
+
+
+@dataclass(frozen=True)
+class PoseTrack:
+    """The recorded output poses (T of them)."""
+
+    seq: np.ndarray  # (T,)
+    t_pose_s: np.ndarray  # (T,) the tick time
+    t_host_s: np.ndarray  # (T,)
+    quat_local_wxyz: np.ndarray  # (T, 24, 4)
+    root_pos_m: np.ndarray  # (T, 3) world
+    root_vel_mps: np.ndarray  # (T, 3)
+    contact: np.ndarray  # (T, 2)
+    confidence: np.ndarray  # (T,)
+    flags: np.ndarray  # (T,)
+    latency_ms: np.ndarray  # (T,)
+
+    def __len__(self) -> int:
+        return int(self.t_pose_s.shape[0])
+
+
+@dataclass
+class Recording:
+    """Everything one recording file holds (see the module docstring)."""
+
+    path: Path
+    pods: dict[str, PodTrack]  # by location name
+    keypoints2d: list[Any]  # edge.camera.source.StereoKeypoints
+    keypoints3d: list[Any]  # edge.perception.stage.LiftedKeypoints
+    calibration: Any  # edge.calibration.store.Calibration, or None
+    camera_calibration: Any  # edge.camera.source.StereoCalibration, or None
+    model: dict[str, Any] | None
+    poses: PoseTrack
+    messages_by_topic: dict[str, int] = field(default_factory=dict)
+    undecodable: int = 0  # messages whose JSON did not decode into their type (skipped)
+    end: StreamEnd = field(default_factory=StreamEnd)
+
+    @property
+    def duration_s(self) -> float:
+        t = [p.t_host_s for p in self.pods.values() if p.t_host_s.size] + (
+            [self.poses.t_pose_s] if len(self.poses) else []
+        )
+        if not t:
+            return 0.0
+        return float(max(a.max() for a in t) - min(a.min() for a in t))
+
+
+_POSE_FIELDS = ("seq", "t_pose_s", "t_host_s", "quat_local_wxyz", "root_pos_m", "root_vel_mps", "contact",
+                "confidence", "flags", "latency_ms")  # fmt: skip
+_POD_FIELDS = ("seq", "t_pod_us", "t_host_s", "flags", "quat_world_from_sensor_wxyz", "acc_world_mps2",
+               "gyr_sensor_rps")  # fmt: skip
+
+
+def _pose_track(rows: list[dict[str, Any]]) -> PoseTrack:
+    cols = {name: [row[name] for row in rows] for name in _POSE_FIELDS}
+    shapes = {"quat_local_wxyz": (24, 4), "root_pos_m": (3,), "root_vel_mps": (3,), "contact": (2,)}
+    arrays = {}
+    for name, values in cols.items():
+        dtype = np.int64 if name in ("seq", "flags") else np.float64
+        arr = np.asarray(values, dtype=dtype)
+        if not rows:
+            arr = arr.reshape((0, *shapes.get(name, ())))
+        arrays[name] = arr
+    return PoseTrack(**arrays)
+
+
+def _rows(values: list[Any], width: int) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64).reshape(-1, width)
+
+
+def _pod_track(serial: str, location: str, rows: list[dict[str, Any]]) -> PodTrack:
+    cols = {name: [row[name] for row in rows] for name in _POD_FIELDS}
+    return PodTrack(
+        serial=serial,
+        location=location,
+        seq=np.asarray(cols["seq"], dtype=np.int64),
+        t_pod_us=np.asarray(cols["t_pod_us"], dtype=np.int64),
+        t_host_s=np.asarray(cols["t_host_s"], dtype=np.float64),
+        flags=np.asarray(cols["flags"], dtype=np.int64),
+        quat_world_from_sensor=_rows(cols["quat_world_from_sensor_wxyz"], 4),
+        acc_world_mps2=_rows(cols["acc_world_mps2"], 3),
+        gyr_sensor_rps=_rows(cols["gyr_sensor_rps"], 3),
+    )
+
+
+def read_recording(path: str | os.PathLike[str], topics: set[str] | None = None) -> Recording:
+    """Decode the file at `path` (see the module docstring); `topics` limits what is decoded (the
+    metadata topics are always read). A malformed message is skipped and counted, never fatal."""
+    from edge.calibration.store import Calibration
+    from edge.camera.source import StereoCalibration, StereoKeypoints
+    from edge.perception.stage import LiftedKeypoints
+    from edge.recording.writer import METADATA_TOPICS
+
+    path = Path(path)
+    end = StreamEnd()
+    counts: dict[str, int] = {}
+    pod_rows: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    pose_rows: list[dict[str, Any]] = []
+    kp2d: list[Any] = []
+    kp3d: list[Any] = []
+    meta: dict[str, Any] = {}
+    undecodable = 0
+    for topic, _t_ns, data in iter_messages(path, end):
+        counts[topic] = counts.get(topic, 0) + 1
+        if topics is not None and topic not in topics and topic not in METADATA_TOPICS:
+            continue
+        try:
+            doc = orjson.loads(data)
+            if topic == "/pods/sample":
+                pod_rows.setdefault((doc["serial"], doc["location"]), []).append(doc)
+            elif topic == "/pose":
+                pose_rows.append(doc)
+            elif topic == "/camera/keypoints2d":
+                arrays = [np.asarray(doc[k], dtype=float) for k in ("xy_l_px", "conf_l", "xy_r_px", "conf_r")]
+                kp2d.append(StereoKeypoints(float(doc["t_host_s"]), *arrays))
+            elif topic == "/camera/keypoints3d":
+                arrays = [np.asarray(doc[k], dtype=float) for k in ("p_c_m", "p_r_m", "conf")]
+                kp3d.append(LiftedKeypoints(float(doc["t_capture_s"]), *arrays))
+            elif topic == "/calibration":
+                meta[topic] = Calibration.from_document(doc, source=f"{path} /calibration")
+            elif topic == "/camera/calibration":
+                meta[topic] = StereoCalibration.from_json(doc)
+            elif topic == "/model":
+                meta[topic] = doc
+        except (ValueError, KeyError, TypeError, SiposeError):  # not its type (orjson errors are ValueErrors)
+            undecodable += 1
+    pods: dict[str, PodTrack] = {}
+    for (serial, location), rows in pod_rows.items():
+        if location in pods:  # a pod swapped mid-session: keep the one with more samples
+            if len(rows) <= pods[location].seq.size:
+                continue
+        pods[location] = _pod_track(serial, location, rows)
+    return Recording(
+        path=path,
+        pods=pods,
+        keypoints2d=kp2d,
+        keypoints3d=kp3d,
+        calibration=meta.get("/calibration"),
+        camera_calibration=meta.get("/camera/calibration"),
+        model=meta.get("/model"),
+        poses=_pose_track(pose_rows),
+        messages_by_topic=counts,
+        undecodable=undecodable,
+        end=end,
+    )
