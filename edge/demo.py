@@ -37,7 +37,7 @@ from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pip
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
-from edge.recording.writer import Recorder
+from edge.recording.process import RecorderProcess
 from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickLoopCounters, tick_loop
 from edge.synth.imu import write_raw_csv
 from edge.synth.scene import Scene, build_scene
@@ -68,7 +68,7 @@ def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p.add_argument("--udp", default=DEFAULT_ADDRESS, help=f"pose stream address (default {DEFAULT_ADDRESS})")
     p.add_argument(
         "--record", action="store_true",
-        help="also record every raw input and pose as MCAP in OUT/recordings (costs real-time headroom)",
+        help="also record every raw input and pose as MCAP in OUT/recordings (sipose replay / export)",
     )  # fmt: skip
     p.set_defaults(func=cmd_demo)
 
@@ -95,7 +95,7 @@ class SimCamera:
     boot + t_k + CAMERA_LATENCY_S, lifted by the runtime's perception stage, into the mailbox."""
 
     def __init__(
-        self, scene: Scene, boot_s: float, mailbox: KeypointMailbox, recorder: Recorder | None
+        self, scene: Scene, boot_s: float, mailbox: KeypointMailbox, recorder: RecorderProcess | None
     ) -> None:
         self.scene, self.boot_s, self.mailbox, self.recorder = scene, boot_s, mailbox, recorder
         self.calibration = StereoCalibration.from_rig(scene.rig)
@@ -152,9 +152,8 @@ def run_demo(
 
     sims: list[SimPod] = []
     mailbox = KeypointMailbox()
-    # Every raw input and every pose (sipose recover). Off by default: encoding ~1,500 messages a second
-    # in this process takes the CPU the real-time loop needs (p50 latency 6 -> 24-65 ms measured here).
-    recorder = Recorder(out_dir / "recordings") if record else None
+    # Every raw input and every pose, written by a recording process of its own (edge.recording.process).
+    recorder = RecorderProcess(out_dir / "recordings") if record else None
     camera = SimCamera(scene, boot_s, mailbox, recorder)
     try:
         for i, ppm in enumerate(CLOCK_PPM):

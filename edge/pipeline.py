@@ -20,11 +20,13 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from edge.body.keypoints import N_KEYPOINTS
 from edge.body.shape import BodyShape
 from edge.body.skeleton import IMU_SITE_ORDER
 from edge.calibration.imu import apply_imu_calibration
@@ -146,55 +148,89 @@ class Pipeline:
         keypoints_arrived_s: float | None = None,
     ) -> PoseFrame | None:
         """One tick at host time `t_tick_s`: the pods resampled there, the newest keypoints (or None)."""
-        self.counters.ticks += 1
-        ready, pods_arrived_s = self._pods(pods)
-        if not ready:
-            self.counters.not_ready += 1
-            return None
-        cal = self.calibration
-        if not self.fresh(t_tick_s, keypoints) or not keypoints.seen:  # type: ignore[union-attr]
-            keypoints, keypoints_arrived_s = LiftedKeypoints.unseen(t_tick_s), None
-        rot_world_from_bone, acc_world_mps2 = apply_imu_calibration(
-            self._last_quat, self._last_acc, cal.rot_model_from_imu, cal.rot_sensor_from_bone
+        return self.step_many([t_tick_s], [pods], [keypoints], [keypoints_arrived_s])[0]
+
+    def step_many(
+        self,
+        ticks_s: Sequence[float],
+        pods: Sequence[dict[BodyLocation, TickSample]],
+        keypoints: Sequence[LiftedKeypoints | None],
+        keypoints_arrived_s: Sequence[float | None] | None = None,
+    ) -> list[PoseFrame | None]:
+        """Consecutive ticks at once (`sipose replay`): the same poses as `step` on each in turn, with the
+        per-frame maths vectorised over the ticks (FusionPipeline.run)."""
+        n = len(ticks_s)
+        arrived_kp = list(keypoints_arrived_s) if keypoints_arrived_s is not None else [None] * n
+        quat, acc = np.empty((n, *self._last_quat.shape)), np.empty((n, *self._last_acc.shape))
+        p_c, p_r, conf = (
+            np.zeros((n, N_KEYPOINTS, 3)),
+            np.zeros((n, N_KEYPOINTS, 3)),
+            np.zeros((n, N_KEYPOINTS)),
         )
-        frame = FrameInputs(
+        ready = np.zeros(n, dtype=bool)
+        inputs_arrived: list[list[float]] = [[] for _ in range(n)]
+        for i, t_tick_s in enumerate(ticks_s):
+            self.counters.ticks += 1
+            ready[i], pods_arrived_s = self._pods(pods[i])
+            if not ready[i]:
+                self.counters.not_ready += 1
+                continue
+            kp = keypoints[i]
+            if self.fresh(t_tick_s, kp) and kp.seen:  # type: ignore[union-attr]
+                p_c[i], p_r[i], conf[i] = kp.p_c_m, kp.p_r_m, kp.conf  # type: ignore[union-attr]
+                if arrived_kp[i] is not None:
+                    inputs_arrived[i].append(arrived_kp[i])  # type: ignore[arg-type]
+            if pods_arrived_s is not None:
+                inputs_arrived[i].append(pods_arrived_s)
+            quat[i], acc[i] = self._last_quat, self._last_acc
+        poses: list[PoseFrame | None] = [None] * n
+        idx = np.flatnonzero(ready)
+        if idx.size == 0:
+            return poses
+        cal = self.calibration
+        rot_world_from_bone, acc_world_mps2 = apply_imu_calibration(
+            quat[idx], acc[idx], cal.rot_model_from_imu, cal.rot_sensor_from_bone
+        )
+        frames = FrameInputs(
             imu_rot_world_from_bone=rot_world_from_bone,
             imu_acc_world_mps2=acc_world_mps2,
             rot_camera_from_world=cal.rot_camera_from_world,
-            p_c_m=keypoints.p_c_m,
-            p_r_m=keypoints.p_r_m,
-            conf=keypoints.conf,
+            p_c_m=p_c[idx],
+            p_r_m=p_r[idx],
+            conf=conf[idx],
             bone_lengths_m=cal.bone_lengths_m,
         )
-        out, root_cam_m = self.fusion.step(frame, 1.0 / self.settings.tick_hz)
-        seen = float(np.mean(keypoints.conf)) >= TRUNK_CONF_SEEN
-        self.counters.camera_ticks += int(seen)
-        self.counters.camera_missing_ticks += int(not seen)
+        out, root_cam_m, root_vel_cam_mps = self.fusion.run(frames, 1.0 / self.settings.tick_hz)
         rot_cw = np.asarray(cal.rot_camera_from_world)
-        root_pos_m = rot_cw.T @ (root_cam_m - cal.t_camera_from_world_m)
-        root_vel_mps = rot_cw.T @ self.fusion.tracker.root_vel_camera_mps
-        inputs_s = [t for t in (pods_arrived_s, keypoints_arrived_s) if t is not None]
-        now_s = time.monotonic()
-        pose = PoseFrame(
-            seq=self._seq,
-            t_pose_s=t_tick_s,
-            t_host_s=now_s,
-            rot_local=out.rot_local,
-            root_pos_m=root_pos_m,
-            root_vel_mps=root_vel_mps,
-            contact=np.asarray(out.contact_prob, dtype=np.float64),
-            confidence=float(np.mean(keypoints.conf)),
-            flags=PoseFlags.NONE if seen else PoseFlags.CAMERA_DROPOUT,
-            latency_ms=1e3 * (now_s - max(inputs_s)) if inputs_s else 0.0,
-        )
-        self._seq += 1
-        self.counters.poses += 1
-        for sink in self.sinks:
-            try:
-                sink.send(pose)
-            except Exception:  # noqa: BLE001 - a broken sink must not stop capture; counted
-                self.counters.sink_errors += 1
-        return pose
+        root_pos_m = (root_cam_m - cal.t_camera_from_world_m) @ rot_cw  # rows: R^T (p - t)
+        root_vel_mps = root_vel_cam_mps @ rot_cw
+        for k, i in enumerate(idx):
+            confidence = float(np.mean(conf[i]))
+            seen = confidence >= TRUNK_CONF_SEEN
+            self.counters.camera_ticks += int(seen)
+            self.counters.camera_missing_ticks += int(not seen)
+            now_s = time.monotonic()
+            pose = PoseFrame(
+                seq=self._seq,
+                t_pose_s=float(ticks_s[i]),
+                t_host_s=now_s,
+                rot_local=out.rot_local[k],
+                root_pos_m=root_pos_m[k],
+                root_vel_mps=root_vel_mps[k],
+                contact=np.asarray(out.contact_prob[k], dtype=np.float64),
+                confidence=confidence,
+                flags=PoseFlags.NONE if seen else PoseFlags.CAMERA_DROPOUT,
+                latency_ms=1e3 * (now_s - max(inputs_arrived[i])) if inputs_arrived[i] else 0.0,
+            )
+            self._seq += 1
+            self.counters.poses += 1
+            for sink in self.sinks:
+                try:
+                    sink.send(pose)
+                except Exception:  # noqa: BLE001 - a broken sink must not stop capture; counted
+                    self.counters.sink_errors += 1
+            poses[i] = pose
+        return poses
 
 
 def start_pipeline(

@@ -113,3 +113,33 @@ def test_mailbox_attaches_the_frame_of_the_tick_and_counts_unused_drops() -> Non
     box.put(keypoints(T0 + 4 / 60))  # frame 1 falls out, but it was used
     assert box.received == 5 and box.dropped_unused == 1
     assert box.for_tick(T0 + 10.0, settings) == (None, None)
+
+
+def test_step_many_gives_the_poses_of_step_in_turn(model: FusionModel) -> None:
+    """`sipose replay` steps many ticks at once: the same poses and counters as one step at a time, across
+    a pod never seen, held pods, fresh and stale keypoints."""
+    rng = np.random.default_rng(3)
+    t0 = 50.0
+    tick_times = [t0 + k / 60 for k in range(40)]
+    pods = [
+        ticks(t, t, skip=(2 if k == 0 else (4 if k % 7 == 3 else None))) for k, t in enumerate(tick_times)
+    ]
+    for tick in pods:  # some motion, so the model state matters
+        for sample in tick.values():
+            sample.resampled.acc_world_mps2[:] = rng.normal(0, 1, (1, 3))
+    kps = [keypoints(t if k % 5 else t - 0.2) for k, t in enumerate(tick_times)]
+    one = Pipeline(calibration(), FusionPipeline(model, MEAN_BODY), PipelineSettings())
+    one.fusion.reset()
+    stepped = [one.step(t, p, kp) for t, p, kp in zip(tick_times, pods, kps, strict=True)]
+    many = Pipeline(calibration(), FusionPipeline(model, MEAN_BODY), PipelineSettings())
+    many.fusion.reset()
+    batched = many.step_many(tick_times[:15], pods[:15], kps[:15]) + many.step_many(
+        tick_times[15:], pods[15:], kps[15:]
+    )
+    assert [p is None for p in stepped] == [p is None for p in batched] == [True] + [False] * 39
+    for a, b in zip(stepped[1:], batched[1:], strict=True):
+        assert a.seq == b.seq and a.flags == b.flags and a.confidence == b.confidence
+        np.testing.assert_allclose(a.rot_local, b.rot_local, atol=1e-9)
+        np.testing.assert_allclose(a.root_pos_m, b.root_pos_m, atol=1e-9)
+        np.testing.assert_allclose(a.root_vel_mps, b.root_vel_mps, atol=1e-9)
+    assert one.counters == many.counters

@@ -72,6 +72,11 @@ def read_back(path: Path) -> list[tuple[str, int, bytes]]:
         return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
 
 
+def n_items(messages: list[tuple[str, int, bytes]]) -> int:
+    """Samples and other messages: a /pods/samples message carries a batch of samples."""
+    return sum(len(json.loads(d)["seq"]) if t == "/pods/samples" else 1 for t, _, d in messages)
+
+
 def run_recover(*args: str) -> subprocess.CompletedProcess[str]:
     """`sipose recover` in a real process, through cli_record.register like edge.cli does."""
     harness = textwrap.dedent(
@@ -191,15 +196,16 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path: Path, kind: str) -> None:
     loss_s = (t_last_ns - kept_end_ns) / 1e9
     assert f"kept {len(messages)} messages" in done.stdout
     assert loss_s <= 0.5, f"lost {loss_s:.3f} s of data"
-    assert len(messages) >= handed * 0.8  # most of what was handed over, not just a time stamp
+    kept = n_items(messages)
+    assert kept >= handed * 0.8  # most of what was handed over, not just a time stamp
     topics = {topic for topic, _, _ in messages}
-    assert topics == {"/pods/sample", "/pose"}
+    assert topics == {"/pods/samples", "/pose"}
     pose_msgs = [json.loads(d) for t, _, d in messages if t == "/pose"]
     assert [m["seq"] for m in pose_msgs] == list(range(len(pose_msgs)))  # nothing torn in the middle
     span_s = (t_last_ns - t_first_ns) / 1e9
     mb = int(reports[-1][2]) / 1e6
     print(
-        f"\nSIGKILL ({kind}) loss {loss_s:.3f} s; kept {len(messages)} of {handed} handed; "
+        f"\nSIGKILL ({kind}) loss {loss_s:.3f} s; kept {kept} samples+poses of {handed} handed; "
         f"{handed / span_s:.0f} msg/s; {mb / span_s * 60:.2f} MB/min; "
         f"fsync n={reports[-1][3]} total={float(reports[-1][4]) * 1e3:.2f} ms "
         f"max={float(reports[-1][5]) * 1e3:.2f} ms"
@@ -221,7 +227,7 @@ def test_killed_capture_process_leaves_a_finished_file(tmp_path: Path) -> None:
         time.sleep(0.05)
     files = sorted(folder.glob("*.mcap"))
     messages = read_back(files[0])  # the seeking reader accepts it: finished
-    assert len(messages) >= int(reports[-1][0]) * 0.8
+    assert n_items(messages) >= int(reports[-1][0]) * 0.8
 
 
 def test_recorder_process_round_trip_and_status(tmp_path: Path) -> None:
@@ -231,11 +237,14 @@ def test_recorder_process_round_trip_and_status(tmp_path: Path) -> None:
         rec.write_pose(pose(0))
         rec.write_pod_sample("pod0", BodyLocation.PELVIS, sample(300, quat=(math.nan, 0.0, 0.0, 0.0)), 1.5)
         rec.flush()
-        time.sleep(0.4)
-        live = rec.status()
+        deadline = time.monotonic() + 20
+        while (live := rec.status()).messages < 31 and time.monotonic() < deadline:
+            time.sleep(0.05)
     final = rec.status()
     assert live.state == STATE_RECORDING and live.path is not None
-    assert final.state == STATE_CLOSED and final.messages == 301 and final.dropped_messages == 1
+    assert live.messages == 31  # 30 batches of samples and the pose
+    assert final.state == STATE_CLOSED and final.messages == 31 and final.dropped_messages == 1
+    assert "non-finite" in final.last_error
     got = read_recording(final.files[0])
     assert got.pods["PELVIS"].seq.tolist() == list(range(300)) and len(got.poses) == 1
     assert got.end.ended_cleanly
@@ -278,7 +287,8 @@ def test_disk_full_stops_cleanly_and_capture_goes_on(tmp_path: Path) -> None:
             rec.write_pod_sample("pod0", LOCATIONS[0], sample(seq), time.monotonic())
             rec.write_pose(pose(seq))
         after = rec.status()
-        assert after.dropped_messages == st.dropped_messages + 200
+        # 100 poses and 100 samples in batches of 10 (+1: the batch in progress at the stop)
+        assert 110 <= after.dropped_messages - st.dropped_messages <= 111
         assert after.messages == st.messages
         assert rec.close().state == STATE_DISK_FULL
 
@@ -406,7 +416,8 @@ def test_recover_keeps_everything_of_a_complete_file(tmp_path: Path) -> None:
     source = rec.status().path
     assert source is not None
     original = read_back(source)
-    assert len(original) == 1 + 500 + 50 * 3
+    topics = [t for t, _, _ in original]
+    assert n_items(original) == 1 + 500 + 50 * 3 and topics.count("/pose") == 50
     done = run_recover(str(source))
     assert done.returncode == 0, done.stderr
     assert f"kept {len(original)} messages" in done.stdout and "source ended cleanly" in done.stdout

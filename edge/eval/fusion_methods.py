@@ -28,12 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.body.fk import forward_kinematics
 from edge.body.shape import MEAN_BODY
-from edge.body.skeleton import FOOT_JOINTS
 from edge.eval.methods import NEEDS_IMU, NEEDS_KEYPOINTS, EvalInputs, MethodError, Prediction, register_method
-from edge.fusion.step import CONTACT_THRESHOLD, PELVIS, TRUNK, FusionPipeline, position_measurement
-from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
+from edge.fusion.step import CONTACT_THRESHOLD, PELVIS, TRUNK, FusionPipeline
+from edge.tracker import DEFAULT_TRACKER_SETTINGS, TrackerSettings
 
 FUSION_MODEL_NAME = "sipose_fusion"
 NO_SHAPE_MODEL_NAME = "sipose_fusion_noshape"
@@ -104,40 +102,14 @@ def run_fusion(
     camera: bool = True,
     tracker_settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS,
 ) -> SequenceResult:
-    """encode -> model.step per frame -> decode -> tracker over one sequence (see the module docstring)."""
-    from edge.fusion.encoding import decode, encode
-
+    """encode -> model.step per frame -> decode -> tracker over one sequence (see the module docstring):
+    FusionPipeline.run, the live step's own code, from the true initial root state."""
     frames = frame_inputs(inputs, use_shape, camera)
-    x = encode(frames, use_shape=use_shape)  # (T, N_INPUT)
-    y = model.run_sequence(x)  # (T, N_OUTPUT), one step per frame from a zero state
-    rot_world_from_root = frames.imu_rot_world_from_bone[:, PELVIS]  # (T, 3, 3)
-    out = decode(y, rot_world_from_root)
+    pipeline = FusionPipeline(model, inputs.shape, use_shape, tracker_settings)
     rot_cw = np.asarray(inputs.rot_camera_from_world, dtype=np.float64)
     t_cw = np.asarray(inputs.t_camera_from_world_m, dtype=np.float64)
-
-    # causal foot velocity relative to the root, camera frame, from the decoded pose
-    shape = inputs.shape if use_shape else MEAN_BODY  # the ablation knows only the mean body
-    pos_rel_m, _ = forward_kinematics(out.rot_local, shape)  # (T, 24, 3) world axes, root at 0
-    feet_cam_m = pos_rel_m[:, list(FOOT_JOINTS)] @ rot_cw.T  # (T, 2, 3)
-    foot_vel_mps = np.zeros_like(feet_cam_m)
-    foot_vel_mps[1:] = np.diff(feet_cam_m, axis=0) / (1.0 / inputs.fps)  # as FusionPipeline.step
-
-    acc_cam = frames.imu_acc_world_mps2[:, PELVIS] @ rot_cw.T  # (T, 3)
-    t_meas, conf_mean = position_measurement(frames.p_c_m, frames.conf, rot_cw @ rot_world_from_root, shape)
-    tracker = RootTracker(tracker_settings)
-    tracker.reset(rot_cw @ inputs.root_pos0_m + t_cw, rot_cw @ inputs.root_vel0_mps)
-    dt_s = 1.0 / inputs.fps
-    root_cam = np.empty((inputs.n_frames, 3))
-    for t in range(inputs.n_frames):
-        root_cam[t] = tracker.update(
-            acc_cam[t],
-            t_meas[t],
-            out.root_vel_camera_mps[t],
-            float(conf_mean[t]),
-            out.contact_prob[t],
-            dt_s,
-            foot_vel_mps[t],
-        )
+    pipeline.reset(rot_cw @ inputs.root_pos0_m + t_cw, rot_cw @ inputs.root_vel0_mps)
+    out, root_cam, _ = pipeline.run(frames, 1.0 / inputs.fps)
     return SequenceResult(out.rot_local, root_cam, out.root_pos_camera_m, out.contact_prob)
 
 

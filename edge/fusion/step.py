@@ -65,30 +65,45 @@ class FusionPipeline:
 
     def step(self, frame, dt_s: float):
         """One frame (edge.fusion.encoding.FrameInputs without leading dims) -> (FrameOutputs, root (3,))."""
+        out, root_cam_m, _ = self.run(frame, dt_s, single=True)
+        return out, root_cam_m
+
+    def run(self, frames, dt_s: float, single: bool = False):
+        """Frames (FrameInputs with a leading time axis T; the camera pose and the bone lengths may be
+        shared) -> (FrameOutputs (T, ...), root (T, 3), root velocity (T, 3)), camera frame: the same
+        numbers as `step` on each frame in turn (the model's state, the tracker and the feet's previous
+        position carry over), with encode, decode and FK vectorised over the frames.
+        `single`: one frame without the time axis (what `step` passes)."""
         from edge.fusion.encoding import decode, encode
 
-        y = self.model.step(encode(frame, use_shape=self.use_shape))  # (N_OUTPUT,)
-        rot_world_from_root = np.asarray(frame.imu_rot_world_from_bone)[PELVIS]
+        x = encode(frames, use_shape=self.use_shape)  # (T, N_INPUT) or (N_INPUT,)
+        y = self.model.step(x) if single else np.stack([self.model.step(xi) for xi in x])
+        rot_world_from_root = np.asarray(frames.imu_rot_world_from_bone)[..., PELVIS, :, :]
         out = decode(y, rot_world_from_root)
-        rot_cw = np.asarray(frame.rot_camera_from_world, dtype=np.float64)
-        pos_rel_m, _ = forward_kinematics(out.rot_local[None], self.shape)  # (1, 24, 3)
-        feet_cam_m = pos_rel_m[0, list(FOOT_JOINTS)] @ rot_cw.T  # (2, 3)
-        if self._feet_prev_camera_m is None:
-            foot_vel_mps = np.zeros_like(feet_cam_m)
-        else:
-            foot_vel_mps = (feet_cam_m - self._feet_prev_camera_m) / dt_s
-        self._feet_prev_camera_m = feet_cam_m
-        acc_cam = rot_cw @ np.asarray(frame.imu_acc_world_mps2, dtype=np.float64)[PELVIS]
+        rot_cw = np.asarray(frames.rot_camera_from_world, dtype=np.float64)
+        rot_local = out.rot_local[None] if single else out.rot_local
+        pos_rel_m, _ = forward_kinematics(rot_local, self.shape)  # (T, 24, 3)
+        feet_cam_m = np.einsum("...ij,tfj->tfi", rot_cw, pos_rel_m[:, list(FOOT_JOINTS)])  # (T, 2, 3)
+        prev = feet_cam_m[:1] if self._feet_prev_camera_m is None else self._feet_prev_camera_m[None]
+        foot_vel_mps = np.diff(np.concatenate([prev, feet_cam_m]), axis=0) / dt_s
+        self._feet_prev_camera_m = feet_cam_m[-1]
+        acc_world = np.asarray(frames.imu_acc_world_mps2, dtype=np.float64)[..., PELVIS, :]
+        acc_cam = np.einsum("...ij,...j->...i", rot_cw, acc_world)
         t_meas, conf_mean = position_measurement(
-            frame.p_c_m, frame.conf, rot_cw @ rot_world_from_root, self.shape
+            frames.p_c_m, frames.conf, rot_cw @ rot_world_from_root, self.shape
         )
-        root_cam_m = self.tracker.update(
-            acc_cam,
-            t_meas,
-            out.root_vel_camera_mps,
-            conf_mean,
-            out.contact_prob,
-            dt_s,
-            foot_vel_mps,
-        )
-        return out, root_cam_m
+        if single:
+            acc_cam, t_meas, conf_mean = acc_cam[None], t_meas[None], np.atleast_1d(conf_mean)
+            vel_net, contact = out.root_vel_camera_mps[None], out.contact_prob[None]
+        else:
+            vel_net, contact = out.root_vel_camera_mps, out.contact_prob
+        root_cam_m = np.empty((len(foot_vel_mps), 3))
+        root_vel_mps = np.empty((len(foot_vel_mps), 3))
+        for t in range(len(foot_vel_mps)):
+            root_cam_m[t] = self.tracker.update(
+                acc_cam[t], t_meas[t], vel_net[t], float(conf_mean[t]), contact[t], dt_s, foot_vel_mps[t]
+            )
+            root_vel_mps[t] = self.tracker.root_vel_camera_mps
+        if single:
+            return out, root_cam_m[0], root_vel_mps[0]
+        return out, root_cam_m, root_vel_mps

@@ -44,11 +44,13 @@ _Batch = list[tuple[str, bytes, int]]
 def _child_main(folder: str, settings: RecorderSettings, inbox: Connection, outbox: Connection) -> None:
     """The child: write every batch received until the sentinel (None) or end-of-file, then finish."""
     recorder = Recorder(folder, settings)
-    t_status_s = 0.0
+    outbox.send(recorder.status())  # the file it opened, at once
+    t_status_s = time.monotonic()
     try:
         while True:
             try:
-                batch: _Batch | None = inbox.recv()
+                ready = inbox.poll(STATUS_INTERVAL_S)
+                batch: _Batch | None = inbox.recv() if ready else []
             except (EOFError, OSError):  # the capture process is gone: finish the file
                 break
             if batch is None:
@@ -91,6 +93,7 @@ class RecorderProcess(RecordingSink):
         self._outbox = Connection(os.dup(self.process.stdout.fileno()), writable=False)
         self.process.stdin.close()
         self.process.stdout.close()
+        self._init_sink()
         self._lock = threading.Lock()
         self._batch: _Batch = []
         self._pending = 0  # messages handed to the sender thread, not yet sent
@@ -133,7 +136,7 @@ class RecorderProcess(RecordingSink):
         """The child's latest report, with this side's drops added; a dead child reads as stopped."""
         self._read_reports()
         with self._lock:
-            dropped, error = self._dropped, self._last_error
+            dropped, error = self._dropped + self.bad_samples, self._last_error or self.sink_error
         child = self._child_status
         if child is None:
             child = RecorderStatus(STATE_RECORDING, None, (), 0, 0, 0, "", 0, 0.0, 0.0)
@@ -147,6 +150,7 @@ class RecorderProcess(RecordingSink):
 
     def flush(self, timeout_s: float = 5.0) -> None:
         """Hand everything batched so far to the child (it writes it soon after)."""
+        self.flush_pod_batches()
         self._wake.set()
         deadline_s = time.monotonic() + timeout_s
         while time.monotonic() < deadline_s:
@@ -157,6 +161,7 @@ class RecorderProcess(RecordingSink):
 
     def close(self, timeout_s: float = 10.0) -> RecorderStatus:
         """Send what is left, let the child finish its file, and return its final status."""
+        self.flush_pod_batches()
         with self._lock:
             already, self._closed = self._closed, True
         if not already:

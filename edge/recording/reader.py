@@ -138,6 +138,8 @@ class Recording:
     messages_by_topic: dict[str, int] = field(default_factory=dict)
     undecodable: int = 0  # messages whose JSON did not decode into their type (skipped)
     end: StreamEnd = field(default_factory=StreamEnd)
+    unix_offset_ns: int = 0  # log time (unix ns) minus host time (ns), from the pod batches
+    raw: list[tuple[str, int, bytes]] = field(default_factory=list)  # every message, when asked (keep_raw)
 
     @property
     def duration_s(self) -> float:
@@ -151,8 +153,6 @@ class Recording:
 
 _POSE_FIELDS = ("seq", "t_pose_s", "t_host_s", "quat_local_wxyz", "root_pos_m", "root_vel_mps", "contact",
                 "confidence", "flags", "latency_ms")  # fmt: skip
-_POD_FIELDS = ("seq", "t_pod_us", "t_host_s", "flags", "quat_world_from_sensor_wxyz", "acc_world_mps2",
-               "gyr_sensor_rps")  # fmt: skip
 
 
 def _pose_track(rows: list[dict[str, Any]]) -> PoseTrack:
@@ -168,28 +168,34 @@ def _pose_track(rows: list[dict[str, Any]]) -> PoseTrack:
     return PoseTrack(**arrays)
 
 
-def _rows(values: list[Any], width: int) -> np.ndarray:
-    return np.asarray(values, dtype=np.float64).reshape(-1, width)
+def _pod_track(serial: str, location: str, docs: list[dict[str, Any]]) -> PodTrack:
+    """A pod's /pods/samples batches joined (each batch's fields are per-sample lists)."""
 
+    def column(name: str, dtype: type, width: int | None = None) -> np.ndarray:
+        parts = [np.asarray(doc[name], dtype=dtype) for doc in docs]
+        shape = (0,) if width is None else (0, width)
+        joined = np.concatenate(parts) if parts else np.zeros(shape, dtype)
+        return joined if width is None else joined.reshape(-1, width)
 
-def _pod_track(serial: str, location: str, rows: list[dict[str, Any]]) -> PodTrack:
-    cols = {name: [row[name] for row in rows] for name in _POD_FIELDS}
     return PodTrack(
         serial=serial,
         location=location,
-        seq=np.asarray(cols["seq"], dtype=np.int64),
-        t_pod_us=np.asarray(cols["t_pod_us"], dtype=np.int64),
-        t_host_s=np.asarray(cols["t_host_s"], dtype=np.float64),
-        flags=np.asarray(cols["flags"], dtype=np.int64),
-        quat_world_from_sensor=_rows(cols["quat_world_from_sensor_wxyz"], 4),
-        acc_world_mps2=_rows(cols["acc_world_mps2"], 3),
-        gyr_sensor_rps=_rows(cols["gyr_sensor_rps"], 3),
+        seq=column("seq", np.int64),
+        t_pod_us=column("t_pod_us", np.int64),
+        t_host_s=column("t_host_s", np.float64),
+        flags=column("flags", np.int64),
+        quat_world_from_sensor=column("quat_world_from_sensor_wxyz", np.float64, 4),
+        acc_world_mps2=column("acc_world_mps2", np.float64, 3),
+        gyr_sensor_rps=column("gyr_sensor_rps", np.float64, 3),
     )
 
 
-def read_recording(path: str | os.PathLike[str], topics: set[str] | None = None) -> Recording:
+def read_recording(
+    path: str | os.PathLike[str], topics: set[str] | None = None, keep_raw: bool = False
+) -> Recording:
     """Decode the file at `path` (see the module docstring); `topics` limits what is decoded (the
-    metadata topics are always read). A malformed message is skipped and counted, never fatal."""
+    metadata topics are always read); `keep_raw` also keeps every message's bytes (one pass for a
+    replay that copies them). A malformed message is skipped and counted, never fatal."""
     from edge.calibration.store import Calibration
     from edge.camera.source import StereoCalibration, StereoKeypoints
     from edge.perception.stage import LiftedKeypoints
@@ -204,14 +210,23 @@ def read_recording(path: str | os.PathLike[str], topics: set[str] | None = None)
     kp3d: list[Any] = []
     meta: dict[str, Any] = {}
     undecodable = 0
-    for topic, _t_ns, data in iter_messages(path, end):
+    raw: list[tuple[str, int, bytes]] = []
+    offsets_ns: list[int] = []
+    for topic, t_ns, data in iter_messages(path, end):
         counts[topic] = counts.get(topic, 0) + 1
+        if keep_raw:
+            raw.append((topic, t_ns, data))
         if topics is not None and topic not in topics and topic not in METADATA_TOPICS:
             continue
         try:
             doc = orjson.loads(data)
-            if topic == "/pods/sample":
+            if topic == "/pods/samples":
+                n = len(doc["seq"])
+                if not all(len(doc[k]) == n for k in ("t_pod_us", "t_host_s", "flags", "acc_world_mps2")):
+                    raise ValueError("a batch whose fields differ in length")
                 pod_rows.setdefault((doc["serial"], doc["location"]), []).append(doc)
+                if n:  # a batch is handed to the recorder as its last sample arrives
+                    offsets_ns.append(t_ns - int(doc["t_host_s"][-1] * 1e9))
             elif topic == "/pose":
                 pose_rows.append(doc)
             elif topic == "/camera/keypoints2d":
@@ -246,4 +261,6 @@ def read_recording(path: str | os.PathLike[str], topics: set[str] | None = None)
         messages_by_topic=counts,
         undecodable=undecodable,
         end=end,
+        unix_offset_ns=int(np.median(offsets_ns)) if offsets_ns else 0,
+        raw=raw,
     )

@@ -4,7 +4,8 @@ One JSON-encoded channel per input, each with a JSON schema (Foxglove shows them
 
 | topic | payload |
 |---|---|
-| `/pods/sample` | one pod sample: serial, location, seq, t_pod_us, t_host_s, quat, acc, gyr, flags |
+| `/pods/samples` | a pod's samples in batches of <= 10: serial, location; each seq, t_pod_us, t_host_s, |
+| | quat, acc, gyr, flags |
 | `/camera/keypoints2d` | `StereoKeypoints` (rectified pixels, both images) |
 | `/camera/keypoints3d` | `LiftedKeypoints` (p_C, p_R, confidence) |
 | `/camera/calibration` | `StereoCalibration.to_json()` |
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import queue
 import threading
@@ -73,18 +75,18 @@ _VEC3 = _arr(_NUM, 3)
 _DOC = {"type": "object"}  # documents whose own format (and version field) lives with their module
 
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "/pods/sample": _obj(
-        "sipose.PodSample",
+    "/pods/samples": _obj(
+        "sipose.PodSamples",
         {
             "serial": {"type": "string"},
             "location": {"type": "string"},
-            "seq": _INT,
-            "t_pod_us": _INT,
-            "t_host_s": _NUM,
-            "flags": _INT,
-            "quat_world_from_sensor_wxyz": _arr(_NUM, 4),
-            "acc_world_mps2": _VEC3,
-            "gyr_sensor_rps": _VEC3,
+            "seq": _arr(_INT),
+            "t_pod_us": _arr(_INT),
+            "t_host_s": _arr(_NUM),
+            "flags": _arr(_INT),
+            "quat_world_from_sensor_wxyz": _arr(_arr(_NUM, 4)),
+            "acc_world_mps2": _arr(_VEC3),
+            "gyr_sensor_rps": _arr(_VEC3),
         },
     ),
     "/camera/keypoints2d": _obj(
@@ -218,17 +220,19 @@ def encode_message(topic: str, payload: Any) -> bytes:
     return data
 
 
-def pod_sample_message(serial: str, location: object, report: Any, t_host_s: float) -> dict[str, Any]:
+def pod_samples_message(serial: str, location: object, rows: list[tuple[Any, float]]) -> dict[str, Any]:
+    """One pod's batch: rows of (SampleReport, t_host_s), oldest first."""
+    reports = [report for report, _ in rows]
     return {
         "serial": str(serial),
         "location": getattr(location, "name", str(location)),
-        "seq": int(report.seq),
-        "t_pod_us": int(report.t_pod_us),
-        "t_host_s": float(t_host_s),
-        "flags": int(report.flags),
-        "quat_world_from_sensor_wxyz": _list(report.quat_world_from_sensor),
-        "acc_world_mps2": _list(report.acc_world_mps2),
-        "gyr_sensor_rps": _list(report.gyr_sensor_rps),
+        "seq": [int(r.seq) for r in reports],
+        "t_pod_us": [int(r.t_pod_us) for r in reports],
+        "t_host_s": [float(t) for _, t in rows],
+        "flags": [int(r.flags) for r in reports],
+        "quat_world_from_sensor_wxyz": _list([r.quat_world_from_sensor for r in reports]),
+        "acc_world_mps2": _list([r.acc_world_mps2 for r in reports]),
+        "gyr_sensor_rps": _list([r.gyr_sensor_rps for r in reports]),
     }
 
 
@@ -251,12 +255,14 @@ def keypoints3d_message(lifted: Any) -> dict[str, Any]:
     }
 
 
-def pose_message(frame: Any) -> dict[str, Any]:
+def pose_message(frame: Any, quat_local_wxyz: np.ndarray | None = None) -> dict[str, Any]:
+    """`quat_local_wxyz`: the frame's quaternions when the caller has them (one call for many frames)."""
+    quat = frame.quat_local_wxyz() if quat_local_wxyz is None else quat_local_wxyz
     return {
         "seq": int(frame.seq),
         "t_pose_s": float(frame.t_pose_s),
         "t_host_s": float(frame.t_host_s),
-        "quat_local_wxyz": _list(frame.quat_local_wxyz()),
+        "quat_local_wxyz": _list(quat),
         "root_pos_m": _list(frame.root_pos_m),
         "root_vel_mps": _list(frame.root_vel_mps),
         "contact": _list(frame.contact),
@@ -266,16 +272,69 @@ def pose_message(frame: Any) -> dict[str, Any]:
     }
 
 
+POD_BATCH_SAMPLES = 10  # pod samples per /pods/samples message (50 ms at 200 Hz)
+POD_BATCH_MAX_AGE_S = 0.1  # a pod's partial batch is written once its first sample is this old
+
+
 class RecordingSink:
     """The write interface every recorder offers (in this process, or in its own: edge.recording.process).
-    Each write_* hands `_submit` the topic and a function that builds the message's JSON-able dict."""
+    Each write_* hands `_submit` the topic and a function that builds the message's JSON-able dict.
+
+    Pod samples, the bulk of the data (6 x 200 Hz), go out in batches per pod: a tenth of the messages,
+    so a tenth of the per-message cost in the writer, the file and every reader; a batch waits at most
+    `POD_BATCH_MAX_AGE_S` (well inside the 0.5 s a power cut may lose)."""
+
+    _pods_lock: threading.Lock
+    _pod_batches: dict[str, tuple[object, list[tuple[Any, float]], float]]
+
+    def _init_sink(self) -> None:
+        self._pods_lock = threading.Lock()
+        self._pod_batches = {}  # serial -> (location, rows, monotonic time of the first)
+        self.bad_samples = 0  # non-finite samples refused (counted in the status's dropped_messages)
+        self.sink_error = ""
 
     def _submit(self, topic: str, payload: Callable[[], Any]) -> None:
         raise NotImplementedError
 
     def write_pod_sample(self, serial: str, location: object, report: Any, t_host_s: float) -> None:
         """One `SampleReport` of pod `serial` at `location` (a BodyLocation or its name)."""
-        self._submit("/pods/sample", lambda: pod_sample_message(serial, location, report, t_host_s))
+        finite = math.isfinite(t_host_s) and all(
+            math.isfinite(v)
+            for v in (*report.quat_world_from_sensor, *report.acc_world_mps2, *report.gyr_sensor_rps)
+        )
+        now_s = time.monotonic()
+        full: list[tuple[str, object, list[tuple[Any, float]]]] = []
+        with self._pods_lock:
+            if not finite:
+                self.bad_samples += 1
+                self.sink_error = f"/pods/samples: pod {serial} sent a non-finite sample (seq {report.seq})"
+                return
+            entry = self._pod_batches.get(serial)
+            if entry is None or entry[0] != location:
+                if entry is not None:
+                    full.append((serial, entry[0], entry[1]))
+                entry = (location, [], now_s)
+                self._pod_batches[serial] = entry
+            entry[1].append((report, float(t_host_s)))
+            if len(entry[1]) >= POD_BATCH_SAMPLES:
+                full.append((serial, location, entry[1]))
+                del self._pod_batches[serial]
+            for other, (loc, rows, t_first_s) in list(self._pod_batches.items()):
+                if now_s - t_first_s >= POD_BATCH_MAX_AGE_S:  # a pod that went quiet
+                    full.append((other, loc, rows))
+                    del self._pod_batches[other]
+        for one_serial, loc, rows in full:
+            self._submit_pods(one_serial, loc, rows)
+
+    def flush_pod_batches(self) -> None:
+        """Hand over every partial pod batch now (before a close or a flush)."""
+        with self._pods_lock:
+            batches, self._pod_batches = self._pod_batches, {}
+        for serial, (location, rows, _) in batches.items():
+            self._submit_pods(serial, location, rows)
+
+    def _submit_pods(self, serial: str, location: object, rows: list[tuple[Any, float]]) -> None:
+        self._submit("/pods/samples", lambda: pod_samples_message(serial, location, rows))
 
     def write_keypoints(self, detections: Any = None, lifted: Any = None) -> None:
         """A camera frame's `StereoKeypoints` and / or its `LiftedKeypoints`."""
@@ -314,6 +373,7 @@ class Recorder(RecordingSink):
     """Writes one session into `folder` (see the module header). Thread-safe; never raises on I/O."""
 
     def __init__(self, folder: str | os.PathLike[str], settings: RecorderSettings | None = None) -> None:
+        self._init_sink()
         self.folder = Path(folder)
         self.settings = settings or RecorderSettings()
         self._lock = threading.Lock()
@@ -347,8 +407,8 @@ class Recorder(RecordingSink):
                 files=tuple(self._files),
                 bytes_written=self._bytes_closed + current,
                 messages=self._messages,
-                dropped_messages=self._dropped,
-                last_error=self._last_error,
+                dropped_messages=self._dropped + self.bad_samples,
+                last_error=self._last_error or self.sink_error,
                 fsync_count=self._fsync_count,
                 fsync_total_s=self._fsync_total_s,
                 fsync_max_s=self._fsync_max_s,
@@ -356,6 +416,7 @@ class Recorder(RecordingSink):
 
     def close(self) -> RecorderStatus:
         """Finish the current file (a valid MCAP with its summary); later writes count as dropped."""
+        self.flush_pod_batches()
         if self._drainer.is_alive():
             self.flush()
             self._queue.put(None)
@@ -403,7 +464,8 @@ class Recorder(RecordingSink):
                 self._queue.task_done()
 
     def flush(self) -> None:
-        """Wait until every queued message is written (or dropped)."""
+        """Hand over the partial pod batches and wait until every queued message is written (or dropped)."""
+        self.flush_pod_batches()
         self._queue.join()
 
     def _write_now(self, topic: str, payload: Any, t_ns: int) -> None:
