@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         cli_camera,
         cli_dataset,
         cli_eval,
+        cli_kit,
         cli_pods,
         cli_record,
         cli_run,
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo.register(groups)
     cli_pods.register(groups)
+    cli_kit.register(groups)
     cli_dataset.register(groups)
     cli_train.register(groups)
     cli_eval.register(groups)
