@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         cli_pods,
         cli_record,
         cli_run,
+        cli_service,
         cli_train,
         demo,
     )
@@ -58,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_camera.register(groups)
     cli_calibrate.register(groups)
     cli_run.register(groups)
+    cli_service.register(groups)
     cli_record.register(groups)
     return parser
 

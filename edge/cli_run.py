@@ -74,11 +74,13 @@ class RunConfig:
 class CameraThread:
     """Camera -> detector -> stereo lift -> mailbox, on its own thread (the detector may run below 60 Hz)."""
 
-    def __init__(self, config: RunConfig, mailbox) -> None:
+    def __init__(self, config: RunConfig, mailbox, recorder=None) -> None:
+        """`recorder`: an edge.recording sink that gets every frame's 2D and lifted keypoints."""
         from edge.camera.replay import load_keypoints
         from edge.camera.source import StereoCalibration, open_camera
 
         self.mailbox = mailbox
+        self.recorder = recorder
         self._stop = threading.Event()
         self.errors = 0
         self.frames = 0
@@ -124,8 +126,7 @@ class CameraThread:
                 if self._stop.wait(max(0.0, t_s - time.monotonic())):
                     return
                 detections = StereoKeypoints(t_s, r.xy_l_px, r.conf_l, r.xy_r_px, r.conf_r)
-                self.mailbox.put(lift_detections(detections, self.calibration))
-                self.frames += 1
+                self._hand_over(detections, lift_detections(detections, self.calibration))
             return
         while not self._stop.is_set():
             frame = self._source.read(timeout_s=0.5)  # type: ignore[union-attr]
@@ -139,79 +140,24 @@ class CameraThread:
                 self.errors += 1
                 continue
             detections = StereoKeypoints(frame.t_host_s, left.xy_px, left.conf, right.xy_px, right.conf)
-            self.mailbox.put(lift_detections(detections, self.calibration))
-            self.frames += 1
+            self._hand_over(detections, lift_detections(detections, self.calibration))
+
+    def _hand_over(self, detections, lifted) -> None:
+        if self.recorder is not None:
+            self.recorder.write_keypoints(detections, lifted)
+        self.mailbox.put(lifted)
+        self.frames += 1
 
 
 def run(config: RunConfig, stop: threading.Event) -> dict:
-    """The live system until `stop` is set or `config.seconds` pass; returns the counters."""
-    from edge.body.shape import BodyShape
-    from edge.calibration.store import save_calibration
-    from edge.fusion.inference import FusionModel
-    from edge.output.udp import UdpPoseSender
-    from edge.output.vmc import VmcSender
-    from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
-    from edge.pods.locations import PodLocations
-    from edge.pods.manager import ManagerSettings, PodManager
-    from edge.runner import CalibrationCollector, TickLoopCounters, tick_loop
+    """The live system until `stop` is set or `config.seconds` pass; returns the counters: the appliance's
+    loop (edge.service.app) without recording, status page, systemd or stored-calibration reuse."""
+    from dataclasses import asdict
 
-    model = FusionModel.load(config.model, precision="int8")
-    settings = PipelineSettings(tick_hz=TICK_HZ)
-    mailbox = KeypointMailbox()
-    manager_settings = ManagerSettings(
-        urls=tuple(config.pods.get("urls", [])), scan_usb=bool(config.pods.get("scan_usb", True))
-    )
-    result: dict = {"calibrated": False}
-    with PodManager(manager_settings, PodLocations()) as manager:
-        print(f"waiting for {N_PODS} pods ...", flush=True)
-        while not manager.wait_for_pods(N_PODS, timeout_s=1.0):
-            if stop.is_set():
-                return result | {"pods": len(manager.serials())}
-        print(f"pods attached; lay them flat, arrows towards the camera's side you will face, for "
-              f"{config.reference_s:g} s; then strap them on and hold a T-pose", flush=True)  # fmt: skip
-        camera = CameraThread(config, mailbox).start()
-        t0_s = time.monotonic()
-        collector = CalibrationCollector(config.subject, (t0_s + 0.2, t0_s + config.reference_s))
-        counters = TickLoopCounters()
-        sinks: list = []
-        if config.udp:
-            sinks.append(UdpPoseSender(config.udp))
-        pipeline: Pipeline | None = None
+    from edge.service.app import ServiceConfig, run_service
 
-        def tick_times():
-            k = 0
-            while not stop.is_set() and (config.seconds is None or k / TICK_HZ < config.seconds):
-                yield t0_s + k / TICK_HZ
-                k += 1
-
-        try:
-            for tick in tick_loop(manager, mailbox, tick_times(), settings, counters=counters):
-                if pipeline is None:
-                    session = collector.add(tick)
-                    if session is None:
-                        continue
-                    cal = session.calibration
-                    path = save_calibration(cal)
-                    print(f"calibrated {cal.subject}: saved {path}", flush=True)
-                    if config.vmc:
-                        sinks.append(VmcSender(config.vmc, shape=BodyShape(cal.bone_lengths_m)))
-                    pipeline = start_pipeline(cal, model, settings, sinks)
-                    result["calibrated"] = True
-                    continue
-                pipeline.step(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
-        finally:
-            camera.stop()
-            for sink in sinks:
-                sink.close()
-        result |= {
-            "ticks": counters.ticks,
-            "ticks_skipped": counters.skipped,
-            "camera_frames": camera.frames,
-            "camera_errors": camera.errors,
-            "calibration_refusals": collector.refusals,
-            "pipeline": None if pipeline is None else pipeline.counters.__dict__,
-        }
-    return result
+    service = ServiceConfig(**asdict(config), recordings=None, status_address=None, reuse_calibration=False)
+    return run_service(service, stop)
 
 
 def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
