@@ -1,11 +1,10 @@
 """`sipose kit flash` (issue 6) as a real subprocess against real pod-sim processes, plus `which_pod_moves`.
 
 Which pod "the user" picks up is scripted in each simulator's `--motion` CSV: lying still, then waving
-(a 2 Hz, 4 rad/s swing about x) from a given time on, to the end of the file. The CSV clock is the pod's
-own boot clock, and a flash reboots the pod, so after `kit flash` a pod's wave starts that long after its
-reflash. A pod-sim quirk matters here: after a bootloader round trip its fake IMU sends nothing until the
-new boot has run as long as the previous one had (the chip clock is not reset), so the wave times are
-chosen well past that silence. A pod keeps waving once assigned; the kit ignores pods it has assigned.
+(a 2 Hz, 4 rad/s swing about x) from a given time on, to the end of the file. The CSV clock is the IMU
+chip's own time since the simulator started, which (as on a real pod, whose IMU stays powered through the
+RP2's bootloader) runs on across the reflash; the wave times leave room for the flashing before them. A
+pod keeps waving once assigned; the kit ignores pods it has assigned.
 
 Identify (LED blink) is checked through the pod's own samples: the kit prints "(LED blinking)" only once
 the samples of that serial carry SampleFlags.IDENTIFYING (pod-sim logs no identify command).

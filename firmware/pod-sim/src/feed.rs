@@ -100,6 +100,12 @@ impl ImuFeed {
         Ok(&self.buf[..n])
     }
 
+    /// The chip's own time since power-on (us): it keeps running across pod reboots (the IMU stays
+    /// powered while the RP2 goes through its bootloader).
+    pub fn chip_time_us(&mut self) -> u64 {
+        self.driver.i2c_mut().now_us()
+    }
+
     /// The next I2C transfer is not acknowledged (a glitch on the wire).
     pub fn fail_next_transfer(&mut self) {
         self.driver.i2c_mut().fail_next(1);

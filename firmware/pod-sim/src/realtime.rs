@@ -74,6 +74,8 @@ impl Session {
         disconnect_done: &mut bool,
     ) -> std::io::Result<SessionEnd> {
         let clock = PodClock::new(monotonic_ns(), self.clock_ppm);
+        // A new boot restarts the pod clock, not the IMU's: chip time = where it was + time since boot.
+        let chip_t0_us = self.feed.chip_time_us();
         let mut pod = Pod::new(self.settings, self.stored);
         if self.stored.is_none() {
             pod.note_stored_record_invalid();
@@ -116,7 +118,14 @@ impl Session {
             }
             pod.set_host_connected(link.has_host());
             while next_sample_ns <= now_ns {
-                self.step(&mut pod, &clock, next_sample_ns, link, &mut stats)?;
+                self.step(
+                    &mut pod,
+                    &clock,
+                    chip_t0_us,
+                    next_sample_ns,
+                    link,
+                    &mut stats,
+                )?;
                 next_sample_ns += period_ns;
             }
             link.flush_due(monotonic_ns());
@@ -137,11 +146,12 @@ impl Session {
         &mut self,
         pod: &mut Pod,
         clock: &PodClock,
+        chip_t0_us: u64,
         t_host_ns: u64,
         link: &mut Link,
         stats: &mut SessionStats,
     ) -> std::io::Result<()> {
-        let t_chip_us = (t_host_ns - clock.boot_ns()) / 1000;
+        let t_chip_us = chip_t0_us + (t_host_ns - clock.boot_ns()) / 1000;
         let period_us = self.feed.period_us();
         if self.i2c_rng.chance(self.i2c_error_prob) {
             self.feed.fail_next_transfer();
