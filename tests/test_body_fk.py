@@ -90,3 +90,16 @@ def test_bad_shapes_raise() -> None:
         forward_kinematics(_identity_pose(3), MEAN_BODY, np.zeros((2, 3)))
     with pytest.raises(ShapeError, match="offsets_m"):
         forward_kinematics(_identity_pose(1), np.zeros((23, 3)))
+
+
+def test_a_subset_of_joints_matches_the_full_fk() -> None:
+    rng = np.random.default_rng(5)
+    rot = Rotation.random(4 * N_JOINTS, random_state=rng).as_matrix().reshape(4, N_JOINTS, 3, 3)
+    full_pos, full_rot = forward_kinematics(rot, MEAN_BODY)
+    feet = (10, 11)
+    pos, rot_world = forward_kinematics(rot, MEAN_BODY, joints=feet)
+    chain = [0, 1, 2, 4, 5, 7, 8, 10, 11]  # the feet and their ancestors
+    np.testing.assert_allclose(pos[:, chain], full_pos[:, chain], atol=1e-12)
+    np.testing.assert_allclose(rot_world[:, chain], full_rot[:, chain], atol=1e-12)
+    others = [j for j in range(N_JOINTS) if j not in chain]
+    assert np.all(np.isnan(pos[:, others]))

@@ -25,13 +25,26 @@ def _offsets(shape: BodyShape | np.ndarray, n_frames: int) -> np.ndarray:
     return offsets_m
 
 
+def _with_ancestors(joints: tuple[int, ...]) -> frozenset[int]:
+    needed: set[int] = set()
+    for joint in joints:
+        while joint >= 0 and joint not in needed:
+            needed.add(joint)
+            joint = PARENTS[joint]
+    return frozenset(needed)
+
+
 def forward_kinematics(
-    rot_local: np.ndarray, shape: BodyShape | np.ndarray, root_pos_m: np.ndarray | None = None
+    rot_local: np.ndarray,
+    shape: BodyShape | np.ndarray,
+    root_pos_m: np.ndarray | None = None,
+    joints: tuple[int, ...] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Local rotations (T, 24, 3, 3) + shape (BodyShape, rest offsets (24, 3) or (T, 24, 3)) + root (T, 3).
 
     Returns (pos_world_m (T, 24, 3), rot_world_from_joint (T, 24, 3, 3)). `root_pos_m` None puts the
-    pelvis at the origin. Joint 0's local rotation is the root's world rotation.
+    pelvis at the origin. Joint 0's local rotation is the root's world rotation. `joints`: compute only
+    these and their ancestors (the live step needs the feet: 9 of 24); the others are NaN.
     """
     rot_local = np.asarray(rot_local, dtype=np.float64)
     if rot_local.ndim != 4 or rot_local.shape[1:] != (N_JOINTS, 3, 3):
@@ -46,11 +59,14 @@ def forward_kinematics(
     if root_pos_m.shape != (n_frames, 3):
         raise ShapeError(f"root_pos_m has shape {root_pos_m.shape}, expected ({n_frames}, 3)")
 
-    rot_world = np.empty_like(rot_local)  # (T, 24, 3, 3)
-    pos_world_m = np.empty((n_frames, N_JOINTS, 3))  # (T, 24, 3)
+    needed = _with_ancestors(tuple(joints)) if joints is not None else None
+    rot_world = np.full_like(rot_local, np.nan) if needed else np.empty_like(rot_local)  # (T, 24, 3, 3)
+    pos_world_m = np.full((n_frames, N_JOINTS, 3), np.nan) if needed else np.empty((n_frames, N_JOINTS, 3))
     rot_world[:, 0] = rot_local[:, 0]
     pos_world_m[:, 0] = root_pos_m
     for joint in range(1, N_JOINTS):
+        if needed is not None and joint not in needed:
+            continue
         parent = PARENTS[joint]
         rot_world[:, joint] = rot_world[:, parent] @ rot_local[:, joint]
         pos_world_m[:, joint] = (

@@ -82,7 +82,7 @@ class FusionPipeline:
         out = decode(y, rot_world_from_root)
         rot_cw = np.asarray(frames.rot_camera_from_world, dtype=np.float64)
         rot_local = out.rot_local[None] if single else out.rot_local
-        pos_rel_m, _ = forward_kinematics(rot_local, self.shape)  # (T, 24, 3)
+        pos_rel_m, _ = forward_kinematics(rot_local, self.shape, joints=FOOT_JOINTS)  # (T, 24, 3), feet only
         feet_cam_m = np.einsum("...ij,tfj->tfi", rot_cw, pos_rel_m[:, list(FOOT_JOINTS)])  # (T, 2, 3)
         prev = feet_cam_m[:1] if self._feet_prev_camera_m is None else self._feet_prev_camera_m[None]
         foot_vel_mps = np.diff(np.concatenate([prev, feet_cam_m]), axis=0) / dt_s
