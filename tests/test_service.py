@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from test_status_page import chromium  # noqa: E402 - the tests folder is on sys.path
 
 from edge.camera.replay import save_keypoints
 from edge.camera.source import StereoCalibration, StereoKeypoints
@@ -30,6 +31,7 @@ from edge.synth.imu import write_raw_csv
 from edge.synth.scene import build_scene
 
 REPO = Path(__file__).resolve().parent.parent
+WRITE_SCREENSHOT = os.environ.get("SIPOSE_WRITE_SCREENSHOT") == "1"
 
 
 class NotifySocket:
@@ -135,6 +137,11 @@ def kit(tmp_path: Path):
             sim.stop()
 
 
+def reattached(snapshot: dict) -> bool:
+    pods = snapshot.get("pods", [])
+    return len(pods) == 6 and all(p["connected"] for p in pods) and sum(p["reconnects"] for p in pods) >= 1
+
+
 def start_service(tmp_path: Path, config: dict, sock: NotifySocket) -> subprocess.Popen[str]:
     path = tmp_path / f"service-{time.monotonic_ns()}.json"
     path.write_text(json.dumps(config))
@@ -158,16 +165,24 @@ def test_service_boots_calibrates_records_and_survives(kit, tmp_path: Path) -> N
     }  # fmt: skip
     proc = start_service(tmp_path, config, sock)
     snapshots: list[dict] = []
+    shot = False
     t_started = time.monotonic()
     try:
-        deadline = boot_s + float(scene.t_s[-1]) + 1.0
-        while time.monotonic() < deadline:
+        # to the clip's end, and on (the pods loop their motion) until the unplugged pod is seen back
+        clip_end_s = boot_s + float(scene.t_s[-1]) + 1.0
+        while time.monotonic() < clip_end_s + 20.0:
+            if time.monotonic() > clip_end_s and snapshots and reattached(snapshots[-1]):
+                break
             time.sleep(0.5)
             assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
             try:
                 snapshots.append(get_json(f"http://127.0.0.1:{port}/status.json"))
             except OSError:
                 pass  # the page comes up a moment after the process
+            if WRITE_SCREENSHOT and not shot and snapshots and snapshots[-1].get("pose"):
+                shot = True  # the README's picture: this service, mid-capture
+                chromium(tmp_path / "profile", f"--screenshot={REPO / 'docs' / 'status-page.png'}",
+                         "--window-size=1280,900", f"http://127.0.0.1:{port}/")  # fmt: skip
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)
     finally:
@@ -181,7 +196,7 @@ def test_service_boots_calibrates_records_and_survives(kit, tmp_path: Path) -> N
     ready = sock.times("READY=1")
     feeds = sock.times("WATCHDOG=1")
     assert ready and ready[0] - t_started < 30 and sock.times("STOPPING=1")
-    assert len(feeds) >= (deadline - ready[0]) / 1.0 - 3  # every 1 s (half of WATCHDOG_USEC)
+    assert len(feeds) >= (feeds[-1] - ready[0]) / 1.0 - 3  # every 1 s (half of WATCHDOG_USEC)
     assert max(np.diff(feeds)) < 2.0, np.diff(feeds)  # never stale long enough for systemd to act
     assert any(text.startswith("STATUS=") and "recording recording" in text for _, text in sock.messages)
 
@@ -190,7 +205,7 @@ def test_service_boots_calibrates_records_and_survives(kit, tmp_path: Path) -> N
     assert result["pipeline"]["poses"] > 100 and result["pipeline"]["camera_missing_ticks"] > 30
     final = snapshots[-1]
     assert {p["location"] for p in final["pods"]} == set(final["expected_locations"])
-    assert sum(p["reconnects"] for p in final["pods"]) >= 1
+    assert reattached(final)
     assert final["calibration"]["state"] == "calibrated" and final["recording"]["state"] == "recording"
     assert final["recording"]["bytes"] > 100_000 and final["recording"]["free_bytes"] > 0
     assert final["pose"] is not None and len(final["pose"]["joints_m"]) == 24

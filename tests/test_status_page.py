@@ -1,7 +1,7 @@
 """The status page on a real loopback socket: its routes over urllib, and the page itself run in headless
 Chromium (the DOM after its JS polled the server, and a screenshot).
 
-SIPOSE_WRITE_SCREENSHOT=1 writes the screenshot to docs/status-page.png (the README's picture).
+(The README's picture is of the real service: tests/test_service.py with SIPOSE_WRITE_SCREENSHOT=1.)
 """
 
 from __future__ import annotations
@@ -373,12 +373,7 @@ def test_page_shows_connection_lost(tmp_path: Path) -> None:
 
 @needs_chromium
 def test_screenshot(tmp_path: Path) -> None:
-    if os.environ.get("SIPOSE_WRITE_SCREENSHOT") == "1":
-        png_path = REPO / "docs" / "status-page.png"
-        png_path.parent.mkdir(exist_ok=True)
-    else:
-        png_path = tmp_path / "status-page.png"
-    png_path.unlink(missing_ok=True)
+    png_path = tmp_path / "status-page.png"
     snapshot = full_snapshot()
     with serving(lambda: snapshot) as server:
         chromium(

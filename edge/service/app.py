@@ -130,7 +130,7 @@ def _pods_panel(manager: Any, now_s: float) -> list[dict[str, Any]]:
                 "bad_reports": st.bad_reports,
                 "reconnects": st.reconnects,
                 "temperature_c": sample.sample.temperature_c if sample is not None else None,
-                "last_seen_s": None if st.last_t_host_s is None else now_s - st.last_t_host_s,
+                "last_seen_s": None if st.last_t_host_s is None else max(0.0, now_s - st.last_t_host_s),
             }
         )
     return rows
