@@ -436,3 +436,34 @@ def test_writes_are_queued_and_a_full_queue_drops_counted(tmp_path: Path) -> Non
     assert "queue full" in st.last_error or st.dropped_messages == 0
     kept = [topic for topic, _, _ in read_back(st.path)]  # type: ignore[arg-type]
     assert kept.count("/pose") == st.messages
+
+
+def test_recorder_process_on_a_full_card_stops_with_a_clear_status(tmp_path: Path) -> None:
+    """The appliance's recorder (its own process) on a real small filesystem: the card fills, the child
+    stops cleanly and says why, and the capture side keeps writing without an exception."""
+    card = tmp_path / "card"
+    _mount_tmpfs(card, "size=256k")
+    try:
+        rec = RecorderProcess(
+            card / "recordings", RecorderSettings(compression="none", fsync_interval_s=0.01)
+        )
+        deadline = time.monotonic() + 30
+        seq = 0
+        while (st := rec.status()).state == STATE_RECORDING and time.monotonic() < deadline:
+            for _ in range(50):
+                for i, loc in enumerate(LOCATIONS):
+                    rec.write_pod_sample(f"pod{i}", loc, sample(seq), time.monotonic())
+                rec.write_pose(pose(seq))
+                seq += 1
+            time.sleep(0.01)
+        assert st.state == STATE_DISK_FULL, st
+        assert "No space left" in st.last_error and str(card) in st.last_error
+        for _ in range(100):  # capture goes on
+            rec.write_pose(pose(seq))
+            seq += 1
+        final = rec.close()
+        assert final.state == STATE_DISK_FULL and final.dropped_messages > 0
+        result = recover_mcap(final.path, tmp_path / "salvaged.mcap")  # type: ignore[arg-type]
+        assert result.messages_kept > 100
+    finally:
+        _umount(card)
