@@ -35,13 +35,39 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from edge.errors import SiposeError
 
 _I3 = np.eye(3)
-_H_POS = np.hstack([_I3, np.zeros((3, 3))])  # (3, 6) measures p
-_H_VEL = np.hstack([np.zeros((3, 3)), _I3])  # (3, 6) measures v
+_I6 = np.eye(6)
+POS, VEL = slice(0, 3), slice(3, 6)  # the state's blocks; a measurement observes one of them
+
+
+def kf_predict(
+    x: np.ndarray, p_cov: np.ndarray, acc: np.ndarray, dt_s: float, acc_noise_mps2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-acceleration predict of x = [p, v] (6,), P (6, 6) over dt_s with acceleration `acc` (3,)
+    and white acceleration noise: x = F x + B a, P = F P F^T + Q, Q = B B^T sigma^2 (filterpy's predict)."""
+    f_mat = _I6.copy()
+    f_mat[POS, VEL] = dt_s * _I3
+    b_mat = np.vstack([0.5 * dt_s**2 * _I3, dt_s * _I3])  # (6, 3)
+    x = f_mat @ x + b_mat @ acc
+    p_cov = f_mat @ p_cov @ f_mat.T + (b_mat @ b_mat.T) * acc_noise_mps2**2
+    return x, p_cov
+
+
+def kf_update(
+    x: np.ndarray, p_cov: np.ndarray, z: np.ndarray, var: float, block: slice
+) -> tuple[np.ndarray, np.ndarray]:
+    """Update with z (3,) observing x[block] with noise var * I: filterpy's update (Joseph form) with
+    H = [I 0] or [0 I], written for that H (a few 3x3 and 6x3 products instead of generic 6x6 ones)."""
+    s_mat = p_cov[block, block] + var * _I3
+    k_gain = p_cov[:, block] @ np.linalg.inv(s_mat)  # (6, 3)
+    x = x + k_gain @ (z - x[block])
+    i_kh = _I6.copy()
+    i_kh[:, block] -= k_gain
+    p_cov = i_kh @ p_cov @ i_kh.T + var * (k_gain @ k_gain.T)
+    return x, p_cov
 
 
 class TrackerError(SiposeError):
@@ -102,7 +128,8 @@ class RootTracker:
 
     def __init__(self, settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS) -> None:
         self.settings = settings
-        self._kf = KalmanFilter(dim_x=6, dim_z=3)
+        self._x = np.zeros(6)
+        self._p_cov = np.eye(6)
         self.reset()
 
     # --- state ----------------------------------------------------------------------------------------
@@ -112,13 +139,13 @@ class RootTracker:
     ) -> None:
         """Forget everything; start from a known root state, or (None) from the first frame's network T."""
         s = self.settings
-        self._kf.x = np.zeros((6, 1))
-        self._kf.P = np.diag([s.initial_pos_std_m**2] * 3 + [s.initial_vel_std_mps**2] * 3)
+        self._x = np.zeros(6)
+        self._p_cov = np.diag([s.initial_pos_std_m**2] * 3 + [s.initial_vel_std_mps**2] * 3)
         self._initialised = root_pos_camera_m is not None
         if root_pos_camera_m is not None:
-            self._kf.x[:3, 0] = _vec3("root_pos_camera_m", root_pos_camera_m)
+            self._x[POS] = _vec3("root_pos_camera_m", root_pos_camera_m)
         if root_vel_camera_mps is not None:
-            self._kf.x[3:, 0] = _vec3("root_vel_camera_mps", root_vel_camera_mps)
+            self._x[VEL] = _vec3("root_vel_camera_mps", root_vel_camera_mps)
         self._dropout_s = 0.0  # how long the camera has been out (0 while it sees the subject)
         self._since_return_s = math.inf  # time since the camera came back after a dropout
         self.last_pos_correction_m = 0.0  # |position change| applied by the last T update (diagnostic)
@@ -126,12 +153,12 @@ class RootTracker:
     @property
     def root_pos_camera_m(self) -> np.ndarray:
         """(3,) the filtered root position, camera frame."""
-        return self._kf.x[:3, 0].copy()
+        return self._x[POS].copy()
 
     @property
     def root_vel_camera_mps(self) -> np.ndarray:
         """(3,) the filtered root velocity, camera frame."""
-        return self._kf.x[3:, 0].copy()
+        return self._x[VEL].copy()
 
     @property
     def in_dropout(self) -> bool:
@@ -171,20 +198,15 @@ class RootTracker:
         camera_sees = conf_mean >= s.dropout_conf
 
         if not self._initialised:
-            self._kf.x[:3, 0] = t_net
-            self._kf.x[3:, 0] = dt_net
+            self._x[POS] = t_net
+            self._x[VEL] = dt_net
             self._initialised = True
 
         # 1. predict (constant acceleration over dt)
-        kf = self._kf
-        f_mat = np.eye(6)
-        f_mat[:3, 3:] = dt_s * _I3
-        b_mat = np.vstack([0.5 * dt_s**2 * _I3, dt_s * _I3])  # (6, 3)
-        q_mat = (b_mat @ b_mat.T) * s.acc_noise_mps2**2  # white acceleration noise
-        kf.predict(u=acc[:, None], B=b_mat, F=f_mat, Q=q_mat)
+        x, p_cov = kf_predict(self._x, self._p_cov, acc, dt_s, s.acc_noise_mps2)
 
         # 2. the network's velocity
-        kf.update(dt_net[:, None], R=_I3 * s.vel_noise_mps**2, H=_H_VEL)
+        x, p_cov = kf_update(x, p_cov, dt_net, s.vel_noise_mps**2, VEL)
 
         # 3. foot contact: zero-velocity pseudo-measurement of the planted foot
         if float(np.max(contact_prob)) > s.contact_threshold:
@@ -198,7 +220,7 @@ class RootTracker:
             else:
                 z_vel = dt_net
             if np.all(np.isfinite(z_vel)):
-                kf.update(z_vel[:, None], R=_I3 * s.contact_vel_noise_mps**2, H=_H_VEL)
+                x, p_cov = kf_update(x, p_cov, z_vel, s.contact_vel_noise_mps**2, VEL)
 
         # 4. the network's position, unless the camera is out
         self.last_pos_correction_m = 0.0
@@ -210,16 +232,17 @@ class RootTracker:
             if self._since_return_s < s.return_ramp_s:
                 inflation = s.return_gain ** (1.0 - self._since_return_s / s.return_ramp_s)
             var_m2 = (s.pos_noise_m / max(conf_mean, 1e-3)) ** 2 * inflation
-            x_before = kf.x.copy()
-            kf.update(t_net[:, None], R=_I3 * var_m2, H=_H_POS)
-            delta = kf.x - x_before  # (6, 1)
-            step_m = float(np.linalg.norm(delta[:3, 0]))
+            x_before = x
+            x, p_cov = kf_update(x, p_cov, t_net, var_m2, POS)
+            delta = x - x_before  # (6,)
+            step_m = float(np.linalg.norm(delta[POS]))
             limit_m = s.max_correction_mps * dt_s
             if step_m > limit_m:
-                kf.x = x_before + delta * (limit_m / step_m)
+                x = x_before + delta * (limit_m / step_m)
                 step_m = limit_m
             self.last_pos_correction_m = step_m
             self._since_return_s += dt_s
         else:
             self._dropout_s += dt_s
+        self._x, self._p_cov = x, p_cov
         return self.root_pos_camera_m

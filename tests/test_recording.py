@@ -467,3 +467,40 @@ def test_recorder_process_on_a_full_card_stops_with_a_clear_status(tmp_path: Pat
         assert result.messages_kept > 100
     finally:
         _umount(card)
+
+
+def test_fast_message_walk_equals_mcaps_stream_reader(tmp_path: Path) -> None:
+    """reader.iter_messages unpacks records itself (speed); it must see exactly what mcap's StreamReader
+    sees, on a finished file and on files cut anywhere, and say the same about how they end."""
+    from mcap.records import Channel, Message
+
+    from edge.recording.reader import StreamEnd, iter_messages, stream_records
+
+    with Recorder(tmp_path / "rec", RecorderSettings(chunk_size_bytes=4096)) as rec:
+        rec.write_metadata(model_name="m", model_version={"v": 1})
+        for seq in range(600):
+            rec.write_pod_sample(f"pod{seq % 6}", LOCATIONS[seq % 6], sample(seq), seq / 200)
+            if seq % 10 == 0:
+                rec.write_pose(pose(seq // 10))
+    source = rec.status().path
+    assert source is not None
+    data = source.read_bytes()
+
+    def reference(path: Path, end: StreamEnd) -> list[tuple[str, int, bytes]]:
+        topics: dict[int, str] = {}
+        out = []
+        with path.open("rb") as src:
+            for r in stream_records(src, end):
+                if isinstance(r, Channel):
+                    topics.setdefault(r.id, r.topic)
+                elif isinstance(r, Message) and r.channel_id in topics:
+                    out.append((topics[r.channel_id], r.log_time, r.data))
+        return out
+
+    for cut in (len(data), len(data) - 3, *range(9, len(data), 997)):
+        path = tmp_path / f"cut-{cut}.mcap"
+        path.write_bytes(data[:cut])
+        fast_end, ref_end = StreamEnd(), StreamEnd()
+        assert list(iter_messages(path, fast_end)) == reference(path, ref_end), cut
+        assert fast_end.ended_cleanly == ref_end.ended_cleanly, cut
+    assert fast_end.ended_cleanly is False and len(list(iter_messages(source))) == 1 + 60 + 60

@@ -162,3 +162,31 @@ def test_bad_settings_and_inputs_are_refused() -> None:
         tracker.update(np.zeros(3), np.array([np.nan, 0, 0]), np.zeros(3), 1.0, np.zeros(2), DT_S)
     with pytest.raises(TrackerError, match="contact_prob"):
         tracker.update(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.zeros(3), DT_S)
+
+
+def test_the_filter_steps_are_filterpys() -> None:
+    """kf_predict / kf_update are filterpy's KalmanFilter.predict / update (Joseph form) written for the
+    tracker's block-selecting H: the same state and covariance, step after step."""
+    from filterpy.kalman import KalmanFilter
+
+    from edge.tracker import POS, VEL, kf_predict, kf_update
+
+    rng = np.random.default_rng(11)
+    reference = KalmanFilter(dim_x=6, dim_z=3)
+    reference.x, reference.P = rng.normal(size=(6, 1)), np.diag(rng.uniform(0.01, 1.0, 6))
+    x, p_cov = reference.x[:, 0].copy(), reference.P.copy()
+    eye3, zeros3 = np.eye(3), np.zeros((3, 3))
+    h_pos, h_vel = np.hstack([eye3, zeros3]), np.hstack([zeros3, eye3])
+    for _ in range(300):
+        acc, dt_s, noise = rng.normal(size=3), float(rng.uniform(0.005, 0.05)), float(rng.uniform(0.1, 5))
+        f_mat = np.eye(6)
+        f_mat[:3, 3:] = dt_s * eye3
+        b_mat = np.vstack([0.5 * dt_s**2 * eye3, dt_s * eye3])
+        reference.predict(u=acc[:, None], B=b_mat, F=f_mat, Q=(b_mat @ b_mat.T) * noise**2)
+        x, p_cov = kf_predict(x, p_cov, acc, dt_s, noise)
+        for block in (VEL, POS) if rng.random() < 0.5 else (POS,):
+            z, var = rng.normal(size=3), float(rng.uniform(1e-4, 1.0))
+            reference.update(z[:, None], R=eye3 * var, H=h_pos if block == POS else h_vel)
+            x, p_cov = kf_update(x, p_cov, z, var, block)
+        np.testing.assert_allclose(x, reference.x[:, 0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(p_cov, reference.P, rtol=1e-9, atol=1e-12)

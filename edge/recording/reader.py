@@ -11,6 +11,8 @@ camera calibration, the model) as they were last written, and the poses.
 
 from __future__ import annotations
 
+import gc
+import io
 import os
 import struct
 from collections.abc import Iterator
@@ -20,9 +22,11 @@ from typing import Any
 
 import numpy as np
 import orjson
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
-from mcap.records import Channel, Footer, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from edge.errors import SiposeError
 from edge.recording import RecordingError
@@ -75,18 +79,81 @@ def stream_records(src, end: StreamEnd) -> Iterator[Schema | Channel | Message]:
             end.ended_cleanly = True
 
 
+_RECORD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, uncompressed crc, compression length
+
+
 def iter_messages(
     path: str | os.PathLike[str], end: StreamEnd | None = None
 ) -> Iterator[tuple[str, int, bytes]]:
-    """(topic, log_time_ns, payload bytes) of every complete message of the file at `path`."""
+    """(topic, log_time_ns, payload bytes) of every complete message of the file at `path`, in file order.
+
+    The same records as `stream_records` (tested equal), read ~5x faster: mcap's StreamReader parses every
+    field through Python stream objects, which dominated `sipose replay`; here the record framing and the
+    messages inside chunks are unpacked straight from the bytes (mcap still decompresses and CRC-checks
+    the chunks, and parses the rare Schema and Channel records)."""
     end = end if end is not None else StreamEnd()
+    data = memoryview(open_checked(path).read_bytes())
     topics: dict[int, str] = {}
-    with open_checked(path).open("rb") as src:
-        for record in stream_records(src, end):
-            if isinstance(record, Channel):
-                topics.setdefault(record.id, record.topic)
-            elif isinstance(record, Message) and record.channel_id in topics:
-                yield topics[record.channel_id], record.log_time, record.data
+    offset = len(MCAP_MAGIC)
+    while True:
+        if offset == len(data):
+            end.stop_reason = "the file ends without a footer (the writer did not finish)"
+            return
+        if offset + _RECORD.size > len(data):
+            end.stop_reason = "the file ends inside a record (the writer did not finish)"
+            return
+        opcode, length = _RECORD.unpack_from(data, offset)
+        start, offset = offset + _RECORD.size, offset + _RECORD.size + length
+        if length > _RECORD_SIZE_LIMIT or offset > len(data):
+            end.stop_reason = "the file ends inside a record (the writer did not finish)"
+            return
+        content = data[start:offset]
+        try:
+            if opcode == Opcode.MESSAGE:
+                yield from _message(content, topics)
+            elif opcode == Opcode.CHUNK:
+                yield from _chunk_messages(content, topics)
+            elif opcode == Opcode.CHANNEL:
+                channel = Channel.read(ReadDataStream(io.BytesIO(content)))
+                topics.setdefault(channel.id, channel.topic)
+            elif opcode == Opcode.FOOTER:
+                end.ended_cleanly = True  # as stream_records: the footer was read
+                if bytes(data[offset:]) != MCAP_MAGIC:
+                    end.stop_reason = "the closing magic is missing or damaged"
+                return
+        except (McapError, ValueError, KeyError, IndexError, struct.error) as exc:  # CRC, torn fields
+            end.stop_reason = f"a damaged record: {exc}"
+            return
+
+
+def _message(content: memoryview, topics: dict[int, str]) -> Iterator[tuple[str, int, bytes]]:
+    channel_id, _seq, log_time, _publish = _MESSAGE.unpack_from(content, 0)
+    topic = topics.get(channel_id)
+    if topic is not None:
+        yield topic, log_time, bytes(content[_MESSAGE.size :])
+
+
+def _chunk_messages(content: memoryview, topics: dict[int, str]) -> Iterator[tuple[str, int, bytes]]:
+    t0, t1, size, crc, n_comp = _CHUNK_HEAD.unpack_from(content, 0)
+    at = _CHUNK_HEAD.size
+    compression = bytes(content[at : at + n_comp]).decode()
+    (n_data,) = struct.unpack_from("<Q", content, at + n_comp)
+    at += n_comp + 8
+    chunk = Chunk(compression=compression, data=bytes(content[at : at + n_data]), message_start_time=t0,
+                  message_end_time=t1, uncompressed_crc=crc, uncompressed_size=size)  # fmt: skip
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    records = memoryview(stream.read(n))
+    offset = 0
+    while offset < n:
+        opcode, length = _RECORD.unpack_from(records, offset)
+        start, offset = offset + _RECORD.size, offset + _RECORD.size + length
+        if opcode == Opcode.MESSAGE:
+            yield from _message(records[start:offset], topics)
+        elif opcode == Opcode.CHANNEL:
+            channel = Channel.read(ReadDataStream(io.BytesIO(records[start:offset])))
+            topics.setdefault(channel.id, channel.topic)
 
 
 @dataclass(frozen=True)
@@ -172,10 +239,8 @@ def _pod_track(serial: str, location: str, docs: list[dict[str, Any]]) -> PodTra
     """A pod's /pods/samples batches joined (each batch's fields are per-sample lists)."""
 
     def column(name: str, dtype: type, width: int | None = None) -> np.ndarray:
-        parts = [np.asarray(doc[name], dtype=dtype) for doc in docs]
-        shape = (0,) if width is None else (0, width)
-        joined = np.concatenate(parts) if parts else np.zeros(shape, dtype)
-        return joined if width is None else joined.reshape(-1, width)
+        values = [v for doc in docs for v in doc[name]]  # one conversion per field, not per batch
+        return np.asarray(values, dtype=dtype).reshape((-1,) if width is None else (-1, width))
 
     return PodTrack(
         serial=serial,
@@ -196,12 +261,22 @@ def read_recording(
     """Decode the file at `path` (see the module docstring); `topics` limits what is decoded (the
     metadata topics are always read); `keep_raw` also keeps every message's bytes (one pass for a
     replay that copies them). A malformed message is skipped and counted, never fatal."""
+    path = Path(path)
+    gc_was_on = gc.isenabled()
+    gc.disable()  # decoding makes ~10^5 containers and no cycles: collections only cost (a third)
+    try:
+        return _read(path, topics, keep_raw)
+    finally:
+        if gc_was_on:
+            gc.enable()
+
+
+def _read(path: Path, topics: set[str] | None, keep_raw: bool) -> Recording:
     from edge.calibration.store import Calibration
     from edge.camera.source import StereoCalibration, StereoKeypoints
     from edge.perception.stage import LiftedKeypoints
     from edge.recording.writer import METADATA_TOPICS
 
-    path = Path(path)
     end = StreamEnd()
     counts: dict[str, int] = {}
     pod_rows: dict[tuple[str, str], list[dict[str, Any]]] = {}
