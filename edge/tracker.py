@@ -20,6 +20,10 @@ State x = [p (3), v (3)]. Each frame, in this order:
    mean trunk keypoint confidence falls); NO update when conf_mean < `dropout_conf`: camera dropout,
    the filter carries the root on the IMU (steps 1-3).
 
+The filter steps are filterpy's (DESIGN.md) written out for this H, which only ever picks the position or
+the velocity block: half the tracker's time per frame (measured 338 -> 165 us), the same numbers
+(tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency only).
+
 Return from dropout without a jump, in two layers:
 - the variance of T is inflated by `return_gain` on the first frame the camera is back after a dropout of
   at least `return_after_dropout_s`, and the inflation decays geometrically to 1 over `return_ramp_s`
