@@ -205,7 +205,6 @@ def _capture(
     calibration_info: dict = {}
     est_rot, est_root, est_frame, latency_ms = [], [], [], []
     udp = UdpPoseSender(udp_address)
-    bvh: BvhWriter | None = None
     try:
         loop = tick_loop(
             manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips
@@ -217,7 +216,6 @@ def _capture(
                     continue
                 pipeline, calibration_info = _start_pipeline(session, scene, model, boot_s)
                 pipeline.sinks.append(udp)
-                bvh = BvhWriter(out_dir / "poses.bvh", pipeline.shape, TICK_HZ)
                 if recorder is not None:
                     pipeline.sinks.append(recorder)
                     recorder.write_metadata(
@@ -230,20 +228,22 @@ def _capture(
             pose = pipeline.step(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
             if pose is None:
                 continue
-            bvh.write(pose.rot_local, pose.root_pos_m)  # type: ignore[union-attr]
             est_frame.append(tick.index)
             est_rot.append(pose.rot_local)
             est_root.append(pose.root_pos_m)
             latency_ms.append(pose.latency_ms)
     finally:
         udp.close()
-        if bvh is not None:
-            bvh.close()
     if pipeline is None:
         why = "; ".join(collector.refusals) or (
             collector.status.message() if collector.status else "no ticks"
         )
         raise DemoError(f"the demo never calibrated: {why}")
+    # The BVH after the capture, not per pose: its Euler conversion would cost the live loop (sipose
+    # export writes one from any recording).
+    with BvhWriter(out_dir / "poses.bvh", pipeline.shape, TICK_HZ) as bvh:
+        for rot_local, root_pos_m in zip(est_rot, est_root, strict=True):
+            bvh.write(rot_local, root_pos_m)
     estimate = (np.array(est_frame), np.array(est_rot), np.array(est_root), np.array(latency_ms))
     result = _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
     result["ticks_skipped"] = skips.skipped  # behind real time (the calibration's fit, a busy CPU)

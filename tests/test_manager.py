@@ -424,3 +424,48 @@ def test_tick_waits_for_the_samples_after_it_and_reports_their_arrival(tmp_path:
     finally:
         for sim in sims:
             sim.stop()
+
+
+def test_tick_bracket_matches_resample_on_the_recent_history() -> None:
+    """PodManager.tick's fast path (ring.bracket + one interpolate for all pods) gives what `resample` gives
+    on the same recent history: inside, exact hits, before / after the window, across a gap, with the
+    ring wrapped, and (by taking the general path) after a clock refit put a time backwards."""
+    from edge.pods.manager import _Ring
+    from edge.pods.resample import interpolate, resample
+
+    rng = np.random.default_rng(7)
+    ring = _Ring(capacity=64)
+    t_s, times = 100.0, []
+    for k in range(150):  # wraps the ring twice
+        t_s += 0.2 if k == 120 else 0.005 + rng.uniform(-1e-4, 1e-4)  # one 200 ms gap
+        if k == 140:
+            t_s -= 0.012  # a refit puts one sample before its predecessor
+        q = rng.normal(size=4)
+        acc, gyr = tuple(rng.normal(size=3)), tuple(rng.normal(size=3))
+        sample = make_sample(seq=k, quat_world_from_sensor=tuple(q / np.linalg.norm(q)), acc_world_mps2=acc,
+                             gyr_sensor_rps=gyr)  # fmt: skip
+        ring.push(sample, t_s, t_s + 0.001)
+        times.append(t_s)
+        if k < 20:
+            continue
+        last_n = 22
+        history = ring.history(last_n)
+        for t_query in (*rng.uniform(history.t_host_s[0] - 0.02, t_s + 0.01, 8), history.t_host_s[0], t_s):
+            want = resample(history.series, np.array([t_query]), 0.05)
+            after = np.searchsorted(history.t_host_s, t_query, side="left")
+            want_arrived = float(history.t_receive_s[after]) if after < history.t_host_s.size else None
+            found = ring.bracket(float(t_query), last_n)
+            if found is None:  # the general path: only right after the time went backwards
+                assert 140 <= k < 140 + last_n
+                continue
+            pair, arrived = found
+            assert arrived == want_arrived
+            ok = pair is not None and pair[1][0] - pair[0][0] <= 0.05
+            assert ok == bool(want.valid[0]), (k, t_query)
+            if ok:
+                (t0, q0, a0, g0), (t1, q1, a1, g1) = pair
+                quat, acc, gyr = interpolate(np.array([t0]), np.array([t1]), q0[None], q1[None], a0[None],
+                                             a1[None], g0[None], g1[None], np.array([t_query]))  # fmt: skip
+                np.testing.assert_allclose(quat, want.quat_world_from_sensor, atol=1e-12)
+                np.testing.assert_allclose(acc, want.acc_world_mps2, atol=1e-12)
+                np.testing.assert_allclose(gyr, want.gyr_sensor_rps, atol=1e-12)

@@ -32,7 +32,7 @@ from edge.pods.clock import ClockFit, ClockFitSettings
 from edge.pods.errors import PodError, PodTimeout, ProtocolError
 from edge.pods.locations import PodLocations
 from edge.pods.protocol import BodyLocation, InfoReport, SampleReport, decode_report
-from edge.pods.resample import DEFAULT_MAX_GAP_S, PodSeries, Resampled, resample
+from edge.pods.resample import DEFAULT_MAX_GAP_S, PodSeries, Resampled, interpolate, resample
 from edge.pods.transport import PodTransport, enumerate_pods, open_pod
 
 log = logging.getLogger(__name__)
@@ -156,6 +156,11 @@ class PodHistory:
     series: PodSeries
 
 
+def _invalid(t_host_s: float) -> Resampled:
+    nan4, nan3 = np.full((1, 4), np.nan), np.full((1, 3), np.nan)
+    return Resampled(np.array([t_host_s]), nan4, nan3, nan3.copy(), np.zeros(1, dtype=bool))
+
+
 class _Ring:
     """Fixed-capacity sample buffer in numpy arrays; the caller holds the pod's lock."""
 
@@ -163,6 +168,8 @@ class _Ring:
         self.capacity = capacity
         self.count = 0
         self._next = 0
+        self.pushes = 0
+        self._last_disorder = -(2**62)  # the push index of the last time that went backwards
         self.seq = np.zeros(capacity, dtype=np.int64)
         self.t_pod_us = np.zeros(capacity, dtype=np.int64)
         self.t_host_s = np.zeros(capacity)
@@ -180,11 +187,40 @@ class _Ring:
         self.quat[i] = sample.quat_world_from_sensor
         self.acc[i] = sample.acc_world_mps2
         self.gyr[i] = sample.gyr_sensor_rps
+        if self.count and not t_host_s > self.t_host_s[i - 1]:
+            self._last_disorder = self.pushes  # not strictly increasing: history() filters, bracket() won't
+        self.pushes += 1
         self._next = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
 
     def last_t_host_s(self) -> float | None:
         return float(self.t_host_s[self._next - 1]) if self.count else None
+
+    def bracket(self, t_s: float, last_n: int):
+        """The samples around host time `t_s` among the newest `last_n`, as `resample` would pick them:
+        ((lo row, hi row) or None when outside, t_receive_s of the first sample at or after t_s or None),
+        rows = (t_host_s, quat, acc, gyr); None for the general path (times not strictly increasing)."""
+        n = min(self.count, max(0, last_n))
+        if n < 2 or self.pushes - self._last_disorder <= n:
+            return None
+        cap, t = self.capacity, self.t_host_s
+        j = (self._next - 1) % cap  # the newest
+        if t_s > t[j]:
+            return None, None  # nothing at or after the tick yet
+        oldest = (self._next - n) % cap
+        while j != oldest:  # back to the first sample at or after t_s
+            i = (j - 1) % cap
+            if t[i] < t_s:
+                break
+            j = i
+        if j == oldest:
+            if t_s < t[j]:
+                return None, float(self.t_receive_s[j])  # before the window
+            lo, hi = j, (j + 1) % cap  # an exact hit on the first sample: resample's first pair
+        else:
+            lo, hi = (j - 1) % cap, j
+        row = lambda k: (float(t[k]), self.quat[k].copy(), self.acc[k].copy(), self.gyr[k].copy())  # noqa: E731
+        return (row(lo), row(hi)), float(self.t_receive_s[j])
 
     def history(self, last_n: int | None = None) -> PodHistory:
         """The buffered samples, oldest first; `last_n` only the newest ones (cheap, for a live tick)."""
@@ -457,21 +493,48 @@ class PodManager:
 
     def tick(self, t_host_s: float, recent_s: float = 0.1) -> dict[BodyLocation, TickSample]:
         """Every located pod resampled at one host time, from its newest `recent_s` of samples only (the
-        live pipeline's per-frame call), with the host time the first sample after `t_host_s` arrived."""
+        live pipeline's per-frame call), with the host time the first sample after `t_host_s` arrived.
+
+        The same values as `resample` on each pod's recent history (tested), found faster: each ring is
+        searched back from its newest sample for the pair around the tick (a few steps: the tick waited for
+        the sample after it), and the pairs of all pods are interpolated in one call. A ring whose recent
+        times are not strictly increasing (a clock refit after a reboot) takes the general path."""
         last_n = int(recent_s * self.settings.max_report_rate_hz) + 2
-        t = np.array([t_host_s])
-        out: dict[BodyLocation, TickSample] = {}
         with self._pods_lock:
             states = list(self._pods.values())
+        out: dict[BodyLocation, TickSample] = {}
+        pairs: list[tuple[BodyLocation, tuple, float]] = []  # (location, ring rows lo/hi, arrived_s)
         for state in states:
             location = self._location(state)
             if location is BodyLocation.UNASSIGNED:
                 continue
             with state.lock:
-                history = state.ring.history(last_n)
-            after = np.searchsorted(history.t_host_s, t_host_s, side="left")
-            arrived_s = float(history.t_receive_s[after]) if after < history.t_host_s.size else None
-            out[location] = TickSample(resample(history.series, t, self.settings.max_gap_s), arrived_s)
+                found = state.ring.bracket(t_host_s, last_n)
+                if found is None:  # not a plain case: the general path
+                    history = state.ring.history(last_n)
+            if found is None:
+                after = np.searchsorted(history.t_host_s, t_host_s, side="left")
+                arrived_s = float(history.t_receive_s[after]) if after < history.t_host_s.size else None
+                t = np.array([t_host_s])
+                out[location] = TickSample(resample(history.series, t, self.settings.max_gap_s), arrived_s)
+            elif found[0] is None or found[0][1][0] - found[0][0][0] > self.settings.max_gap_s:
+                out[location] = TickSample(_invalid(t_host_s), found[1])  # outside, or across a gap
+            else:
+                pairs.append((location, found[0], found[1]))  # type: ignore[arg-type]
+        if pairs:
+            lo = [p[1][0] for p in pairs]
+            hi = [p[1][1] for p in pairs]
+            quat, acc, gyr = interpolate(
+                np.array([r[0] for r in lo]), np.array([r[0] for r in hi]),
+                np.array([r[1] for r in lo]), np.array([r[1] for r in hi]),
+                np.array([r[2] for r in lo]), np.array([r[2] for r in hi]),
+                np.array([r[3] for r in lo]), np.array([r[3] for r in hi]),
+                np.full(len(pairs), t_host_s),
+            )  # fmt: skip
+            for k, (location, _, arrived_s) in enumerate(pairs):
+                one = Resampled(np.array([t_host_s]), quat[k : k + 1], acc[k : k + 1], gyr[k : k + 1],
+                                np.ones(1, dtype=bool))  # fmt: skip
+                out[location] = TickSample(one, arrived_s)
         return out
 
     # --- reader threads --------------------------------------------------------------------------------

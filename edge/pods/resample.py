@@ -95,8 +95,30 @@ def resample(series: PodSeries, t_query_s: np.ndarray, max_gap_s: float = DEFAUL
     if not np.any(valid):
         return Resampled(t_query_s, quat, acc, gyr, valid)
     lo_v, hi_v = lo[valid], hi[valid]
-    u = (t_query_s[valid] - t[lo_v]) / span_s[valid]
-    quat[valid] = slerp_wxyz(series.quat_world_from_sensor[lo_v], series.quat_world_from_sensor[hi_v], u)
-    for src, dst in ((series.acc_world_mps2, acc), (series.gyr_sensor_rps, gyr)):
-        dst[valid] = src[lo_v] + (src[hi_v] - src[lo_v]) * u[:, None]
+    quat[valid], acc[valid], gyr[valid] = interpolate(
+        t[lo_v], t[hi_v], series.quat_world_from_sensor[lo_v], series.quat_world_from_sensor[hi_v],
+        series.acc_world_mps2[lo_v], series.acc_world_mps2[hi_v], series.gyr_sensor_rps[lo_v],
+        series.gyr_sensor_rps[hi_v], t_query_s[valid],
+    )  # fmt: skip
     return Resampled(t_query_s, quat, acc, gyr, valid)
+
+
+def interpolate(
+    t_lo_s: np.ndarray,
+    t_hi_s: np.ndarray,
+    quat_lo: np.ndarray,
+    quat_hi: np.ndarray,
+    acc_lo: np.ndarray,
+    acc_hi: np.ndarray,
+    gyr_lo: np.ndarray,
+    gyr_hi: np.ndarray,
+    t_query_s: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Between K bracketing sample pairs (t_lo < t_query <= t_hi), at t_query (K,): (quat (K, 4) by slerp,
+    acc (K, 3), gyr (K, 3) linearly). The pairs may come from different pods (PodManager.tick does all
+    of a tick's pods in one call)."""
+    u = (t_query_s - t_lo_s) / (t_hi_s - t_lo_s)
+    quat = slerp_wxyz(quat_lo, quat_hi, u)
+    acc = acc_lo + (acc_hi - acc_lo) * u[:, None]
+    gyr = gyr_lo + (gyr_hi - gyr_lo) * u[:, None]
+    return quat, acc, gyr
