@@ -228,12 +228,10 @@ def cmd_set_location(args: argparse.Namespace) -> int:
         if serial not in connected_serials(manager):
             found = ", ".join(connected_serials(manager))
             raise CliError(f"pod {serial} is not connected (connected: {found})", EXIT_NOT_FOUND)
-        client = manager.client(serial)
-        client.set_body_location(location)
-        client.save_calibration()
-        info = manager.refresh_info(serial)
-    if info.body_location is not location:
-        raise CliError(f"pod {serial} still reports {info.body_location.name.lower()} after the command")
+        try:
+            manager.write_location(serial, location)
+        except PodError as exc:
+            raise CliError(str(exc)) from None
     displaced = locations.assign(serial, location)
     locations.save()
     print(f"pod {serial} -> {location.name.lower()} (saved on the pod and in {locations.path})")

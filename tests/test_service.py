@@ -18,17 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from simkit import sim_kit  # the tests folder is on sys.path
 from test_status_page import chromium  # noqa: E402 - the tests folder is on sys.path
 
-from edge.camera.replay import save_keypoints
-from edge.camera.source import StereoCalibration, StereoKeypoints
-from edge.demo import CLOCK_PPM, SEED, _truncate
-from edge.demo_clip import load_demo_clip
-from edge.pods.simulator import SimPod, default_location, default_serial
 from edge.service.app import ServiceConfig, Watchdog, pods_booted_before
 from edge.service.notify import SystemdNotifier
-from edge.synth.imu import write_raw_csv
-from edge.synth.scene import build_scene
 
 REPO = Path(__file__).resolve().parent.parent
 WRITE_SCREENSHOT = os.environ.get("SIPOSE_WRITE_SCREENSHOT") == "1"
@@ -113,28 +107,10 @@ def test_pods_booted_before() -> None:
 
 @pytest.fixture()
 def kit(tmp_path: Path):
-    """Six pod-sims on the demo clip (pod 3's link drops once) and its recorded 2D keypoints."""
-    scene = build_scene(_truncate(load_demo_clip(), 5.0), np.random.default_rng(SEED))
-    boot_ns = time.monotonic_ns() + 4_000_000_000  # the service process starts in the meantime
-    boot_s = boot_ns * 1e-9
-    obs = scene.obs
-    records = [
-        StereoKeypoints(boot_s + float(t), obs.p2d_l_px[k], obs.conf_l[k], obs.p2d_r_px[k], obs.conf_r[k])
-        for k, t in enumerate(scene.t_s)
-    ]
-    save_keypoints(tmp_path / "kp.npz", records, StereoCalibration.from_rig(scene.rig))
-    clip0, clip1 = scene.window("clip")
-    sims = []
-    try:
-        for i, ppm in enumerate(CLOCK_PPM):
-            csv = write_raw_csv(tmp_path / f"raw-{i}.csv", *scene.streams.raws[i])
-            drop = clip0 + 0.5 * (clip1 - clip0) if i == 3 else None  # s after the service connects
-            sims.append(SimPod(default_serial(i), default_location(i), motion=csv, clock_ppm=ppm,
-                               boot_at_ns=boot_ns, disconnect_after_s=drop).start())  # fmt: skip
-        yield scene, sims, boot_s, tmp_path / "kp.npz"
-    finally:
-        for sim in sims:
-            sim.stop()
+    """Six pod-sims on the demo clip (pod 3's link drops once, mid-clip) and its recorded 2D keypoints; the
+    service process starts in the 4 s before the pods boot."""
+    with sim_kit(tmp_path, seconds=5.0, boot_delay_s=4.0, drop_link_mid_clip=3) as kit:
+        yield kit
 
 
 def reattached(snapshot: dict) -> bool:
@@ -154,12 +130,12 @@ def start_service(tmp_path: Path, config: dict, sock: NotifySocket) -> subproces
 
 
 def test_service_boots_calibrates_records_and_survives(kit, tmp_path: Path) -> None:
-    scene, sims, boot_s, kp = kit
+    scene, boot_s, kp = kit.scene, kit.boot_s, kit.keypoints_path
     sock = NotifySocket(tmp_path / "notify.sock")
     port = free_port()
     _, ref1 = scene.window("reference")
     config = {
-        "subject": "field", "pods": {"urls": [s.url for s in sims], "scan_usb": False},
+        "subject": "field", "pods": {"urls": kit.pod_urls, "scan_usb": False},
         "camera": f"keypoints://{kp}?clock=recorded", "reference_s": ref1 - 0.5, "udp": None,
         "recordings": str(tmp_path / "card"), "status_address": f"127.0.0.1:{port}",
     }  # fmt: skip

@@ -355,21 +355,13 @@ def _stop_blink(manager: PodManager, serial: str) -> None:
 
 def _assign(manager: PodManager, serial: str, location: BodyLocation, print_fn: PrintFn) -> None:
     """`location` on pod `serial` (its flash) and in pods.json; any other pod that had it loses it."""
-    client = manager.client(serial)
-    client.set_body_location(location)
-    client.save_calibration()
-    info = manager.refresh_info(serial)
-    if info.body_location is not location:
-        raise KitError(f"pod {serial} still reports {info.body_location.name.lower()} after the command")
+    manager.write_location(serial, location)
     # Another connected pod may hold the location on its own flash (not in pods.json): clear it there too,
     # or the manager would see two pods at one site.
     for other in _connected(manager):
         if other != serial and manager.location_of(other) is location:
             try:
-                other_client = manager.client(other)
-                other_client.set_body_location(BodyLocation.UNASSIGNED)
-                other_client.save_calibration()
-                manager.refresh_info(other)
+                manager.write_location(other, BodyLocation.UNASSIGNED)
             except PodError as exc:
                 print_fn(f"pod {other}: could not clear its old location {location.name.lower()}: {exc}")
             manager.locations.forget(other)

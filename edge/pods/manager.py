@@ -382,6 +382,17 @@ class PodManager:
             state.info = info
         return info
 
+    def write_location(self, serial: str, location: BodyLocation) -> InfoReport:
+        """Set pod `serial`'s body location on the pod itself (saved to its flash) and check that it now
+        reports it; PodError if it does not. (pods.json is the caller's: PodLocations.)"""
+        client = self.client(serial)
+        client.set_body_location(location)
+        client.save_calibration()
+        info = self.refresh_info(serial)
+        if info.body_location is not location:
+            raise PodError(f"pod {serial} still reports {info.body_location.name.lower()} after the command")
+        return info
+
     def serials(self) -> list[str]:
         with self._pods_lock:
             return sorted(self._pods)
