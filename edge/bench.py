@@ -15,7 +15,9 @@ Report (JSON):
 - latency_ms: {"p50", "p99"} end to end through the live pipeline, from the last input of a frame in (the
   last pod sample after the tick, or its keypoints) to its pose handed to the sinks: a `sipose demo` session
   (six pod-sim processes, the simulated camera, the pod manager, calibration, the int8 model, the tracker,
-  the UDP stream) of `latency_seconds`.
+  the UDP stream, the recorder in its own process) of `latency_seconds`.
+- replay: {"speed_x", "recorded_s", "wall_s", "poses"}: `sipose replay` of that session's recording (times
+  real time: the recording's span over the replay's wall time, reading and writing included).
 - peak_rss_mb: the process's peak resident memory (resource.getrusage) BEFORE torch is imported, i.e. what
   the runtime needs (onnxruntime, numpy, both sessions, the pipeline); peak_rss_mb_with_torch after the
   torch timing (torch alone is several hundred MB).
@@ -184,15 +186,23 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
     rss_runtime_mb = peak_rss_mb()
 
     # Before torch is imported: the runtime never has it, and its threads would compete.
-    latency = None
+    latency = replay = None
     if settings.latency_seconds > 0:
         import tempfile
 
         from edge.demo import run_demo
+        from edge.recording.replay import replay_recording
 
         with tempfile.TemporaryDirectory(prefix="sipose-bench-") as tmp:
-            demo = run_demo(Path(tmp), max(4.0, settings.latency_seconds), model_dir=settings.model_dir)
+            # recording on, as the appliance runs (its own process); then that recording replayed
+            demo = run_demo(Path(tmp), max(4.0, settings.latency_seconds), model_dir=settings.model_dir,
+                            record=True)  # fmt: skip
+            source = Path(demo["recording"]["files"][0])
+            done = replay_recording(source, Path(tmp) / "replay.mcap", model=settings.model_name,
+                                    model_dir=settings.model_dir)  # fmt: skip
         latency = demo["latency_ms"] | {"frames": demo["frames"], "ticks_skipped": demo["ticks_skipped"]}
+        replay = {"speed_x": done.speed_x, "recorded_s": done.recorded_seconds, "wall_s": done.wall_seconds,
+                  "poses": done.poses}  # fmt: skip
 
     step_us["torch"] = None
     rss_torch_mb = None
@@ -205,6 +215,7 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
 
     return {
         "latency_ms": latency,
+        "replay": replay,
         "step_us": step_us,
         "pipeline_fps": float(pipeline_fps),
         "peak_rss_mb": float(rss_runtime_mb),

@@ -41,6 +41,9 @@ def test_report_has_every_key_with_sane_numbers(artifacts: Path) -> None:
     # end to end through the live pipeline (a demo session on pod-sim processes): milliseconds, not seconds
     lat = report["latency_ms"]
     assert 0 < lat["p50"] <= lat["p99"] < 1000.0 and lat["frames"] >= 200
+    # that session's recording replayed: every pose again, faster than it was recorded
+    replay = report["replay"]
+    assert replay["poses"] == lat["frames"] and replay["speed_x"] > 1.0 and replay["recorded_s"] > 4.0
     assert set(report["step_us"]) == {"int8", "fp32", "torch"}
     for row in report["step_us"].values():
         _check_row(row)  # torch is importable here, so its row is there too
@@ -58,7 +61,7 @@ def test_report_has_every_key_with_sane_numbers(artifacts: Path) -> None:
             latency_seconds=0,
         )
     )
-    assert no_torch["latency_ms"] is None
+    assert no_torch["latency_ms"] is None and no_torch["replay"] is None
     assert no_torch["step_us"]["torch"] is None and no_torch["peak_rss_mb_with_torch"] is None
 
 

@@ -133,10 +133,12 @@ def replay_recording(
     progress: Callable[[int, int], None] | None = None,
     relift: bool = False,
     block_ticks: int = 600,
+    model_dir: str | os.PathLike[str] | None = None,
 ) -> ReplayResult:
     """Replay `source` into `out` (default FILE.replay.mcap); see the module docstring. `relift`: lift
     the 2D keypoints again (a changed lifting) instead of using the recorded lifted ones; the ticks run
-    `block_ticks` at a time through Pipeline.step_many."""
+    `block_ticks` at a time through Pipeline.step_many; `model_dir`: where the model NAME is (default
+    edge.paths.model_dir())."""
     from edge.fusion.inference import FusionModel, FusionModelError
     from edge.pipeline import KeypointMailbox, PipelineSettings, start_pipeline
 
@@ -155,7 +157,7 @@ def replay_recording(
         raise RecordingError(f"{source}: holds samples of {len(recording.pods)} pods, the pipeline needs 6")
     name = _model_name(recording, model)
     try:
-        fusion_model = FusionModel.load(name, precision="int8")
+        fusion_model = FusionModel.load(name, precision="int8", model_dir=model_dir)
     except FusionModelError as exc:
         raise RecordingError(f"model {name!r}: {exc}") from None
 
