@@ -207,3 +207,35 @@ def test_service_boots_calibrates_records_and_survives(kit, tmp_path: Path) -> N
     assert proc2.returncode == 0, out2
     result2 = json.loads(out2[out2.index("{") :])
     assert result2["calibration"] == "reused" and result2["pipeline"]["poses"] > 60, result2
+
+
+def test_service_waits_for_a_camera_not_plugged_in(kit, tmp_path: Path) -> None:
+    """No OAK-D on this machine: the service says it is waiting for it (STATUS=, the status page), keeps
+    the watchdog fed, and stops cleanly on SIGTERM."""
+    sock = NotifySocket(tmp_path / "notify.sock")
+    port = free_port()
+    config = {
+        "subject": "field", "pods": {"urls": kit.pod_urls, "scan_usb": False}, "camera": "oakd://",
+        "udp": None, "recordings": str(tmp_path / "card"), "status_address": f"127.0.0.1:{port}",
+    }  # fmt: skip
+    proc = start_service(tmp_path, config, sock)
+    try:
+        deadline = time.monotonic() + 40
+        waiting = False
+        while time.monotonic() < deadline and not waiting:
+            time.sleep(0.5)
+            waiting = any("waiting for the camera" in text for _, text in sock.messages)
+        time.sleep(2.5)  # a few more watchdog periods while waiting
+        page = get_json(f"http://127.0.0.1:{port}/status.json")
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    assert waiting, sock.messages
+    assert page["camera"]["state"].startswith("waiting") and "OAK" in page["camera"]["state"]
+    feeds = sock.times("WATCHDOG=1")
+    assert len(feeds) >= 2 and feeds[-1] > sock.times("READY=1")[0]
+    assert proc.returncode == 0, out
+    assert json.loads(out[out.index("{") :])["camera"] == "never found"

@@ -233,7 +233,9 @@ def run_service(
                 recorder = RecorderProcess(config.recordings)
                 manager.on_sample = recorder.write_pod_sample
                 sinks.append(recorder)
-            camera = CameraThread(config, mailbox, recorder).start()
+            camera = _wait_for_camera(config, mailbox, recorder, stop, watchdog, notifier, state, panels)
+            if camera is None:
+                return result | {"pods": len(manager.serials()), "camera": "never found"}
             if recorder is not None:
                 version = {k: model.meta.get(k) for k in ("code_version", "training_data")}
                 recorder.write_metadata(
@@ -339,6 +341,25 @@ def run_service(
             status_server.stop()
     result["watchdog"] = {"fed": watchdog.fed, "withheld": watchdog.withheld}
     return result
+
+
+def _wait_for_camera(config, mailbox, recorder, stop, watchdog, notifier, state, panels):
+    """The camera thread, once the camera is there: a camera not plugged in yet (CameraNotFound) is
+    waited for, with the reason on the status page and in STATUS=; any other camera error is a bad
+    config and raises. None when stopped first."""
+    from edge.camera.source import CameraNotFound
+
+    while not stop.is_set():
+        try:
+            return CameraThread(config, mailbox, recorder).start()
+        except CameraNotFound as exc:
+            panels["camera"] = dict(panels["camera"], state=f"waiting: {exc}")
+            panels["service"] = dict(panels["service"], state="waiting for the camera")
+            state.set(dict(panels))
+            notifier.status(f"waiting for the camera ({config.camera}): {exc}")
+            watchdog.beat()  # waiting is healthy
+            stop.wait(1.0)
+    return None
 
 
 def _site_locations():
