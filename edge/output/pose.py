@@ -77,8 +77,14 @@ class PoseFrame:
         return bool(self.flags & PoseFlags.CAMERA_DROPOUT)
 
     def quat_local_wxyz(self) -> np.ndarray:
-        """(24, 4) unit quaternions (w, x, y, z), w >= 0, of `rot_local`."""
-        return matrix_to_quat(self.rot_local)
+        """(24, 4) unit quaternions (w, x, y, z), w >= 0, of `rot_local`; read-only, computed once (the UDP
+        stream and the recorder both ask, every frame)."""
+        quat = self.__dict__.get("_quat_local_wxyz")
+        if quat is None:
+            quat = matrix_to_quat(self.rot_local)
+            quat.setflags(write=False)
+            object.__setattr__(self, "_quat_local_wxyz", quat)
+        return quat
 
     @classmethod
     def from_quat(cls, quat_local_wxyz: np.ndarray, **fields: object) -> PoseFrame:
