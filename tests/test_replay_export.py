@@ -96,13 +96,15 @@ def test_replay_copies_the_inputs_and_reproduces_the_live_poses(live: Recording,
     # Not bit-identical: a live tick saw only the pod samples that had arrived by then, and took camera
     # keypoints by when they arrived; the replay has every sample at its clock-fitted time and takes the
     # keypoints by their capture time. Measured here over two runs: mean joint angle 0 to 0.14 deg (worst
-    # frame 1.1 deg), root 0 to 0.9 mm mean (worst 18 mm); the bounds leave a wide margin for a busier CPU.
+    # frame 1.1 deg), root 0 to 0.9 mm mean (worst 18 mm) on a quiet machine; 24 mm mean in a CI run on a
+    # loaded one, where more live ticks ran before a pod's sample was in (the tracker carries a difference
+    # until the camera pulls it back). The bounds allow for a busy CI machine.
     angle_deg = rotation_angle_deg(
         quat_to_matrix(again.poses.quat_local_wxyz), quat_to_matrix(live.poses.quat_local_wxyz)
     )  # (T, 24)
     root_err_m = np.linalg.norm(again.poses.root_pos_m - live.poses.root_pos_m, axis=-1)
     assert angle_deg.mean() < 2.0 and angle_deg.mean(axis=1).max() < 10.0
-    assert root_err_m.mean() < 0.02 and root_err_m.max() < 0.10
+    assert root_err_m.mean() < 0.06 and root_err_m.max() < 0.30
 
 
 def test_bvh_export_of_the_replay_has_the_recorded_joints(replayed, tmp_path: Path) -> None:
@@ -237,3 +239,14 @@ def test_export_api_reports_progress_and_counts(live: Recording, tmp_path: Path)
     assert [done for done, _ in calls] == sorted(done for done, _ in calls)
     with pytest.raises(RecordingError, match="expected one of bvh, npz, csv"):
         export_recording(live.path, "fbx")
+
+
+def test_replay_is_deterministic(live: Recording, replayed, tmp_path: Path) -> None:
+    """The same recording and model give the same poses, bit for bit: whatever differs from the live run
+    is what only the live run knew, never the replay itself."""
+    from edge.recording.replay import replay_recording
+
+    first = read_recording(replayed[0]).poses
+    again = read_recording(replay_recording(live.path, tmp_path / "again.mcap").out).poses
+    np.testing.assert_array_equal(again.quat_local_wxyz, first.quat_local_wxyz)
+    np.testing.assert_array_equal(again.root_pos_m, first.root_pos_m)
