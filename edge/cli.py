@@ -39,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         cli_calibrate,
         cli_camera,
         cli_dataset,
+        cli_demo,
         cli_eval,
         cli_kit,
         cli_pods,
@@ -46,10 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
         cli_run,
         cli_service,
         cli_train,
-        demo,
     )
 
-    demo.register(groups)
+    cli_demo.register(groups)
     cli_pods.register(groups)
     cli_kit.register(groups)
     cli_dataset.register(groups)

@@ -23,10 +23,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edge.calibration.session import Capture, calibrate_capture
 from edge.cli import EXIT_OK, CliError
 
 if TYPE_CHECKING:
+    from edge.calibration.session import Capture
     from edge.synth.stereo import CameraPose
 
 SIM_POSES: tuple[str, ...] = ("tpose", "arms-down", "bowed", "moving")
@@ -84,6 +84,7 @@ def simulate_capture(
     from edge.calibration import CalibrationError
     from edge.calibration.camera import pelvis_height_m
     from edge.calibration.imu import FLAT_FORWARD_ROT_MODEL_FROM_SENSOR, N_SITES, PodWindow
+    from edge.calibration.session import Capture
     from edge.mocap.retarget import Motion
     from edge.synth.imu import (
         DEFAULT_IMU_SYNTH_SETTINGS,
@@ -204,6 +205,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from edge.body.rotations import rotation_angle_deg
     from edge.body.skeleton import IMU_SITE_ORDER
     from edge.calibration import CalibrationError
+    from edge.calibration.session import calibrate_capture
     from edge.calibration.store import check_subject, save_calibration
 
     if not args.sim:

@@ -16,8 +16,9 @@ from edge.cli import EXIT_OK, CliError
 
 
 def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from edge.eval.synthesis import IMU_MODES, RIGS
     from edge.synth.conditions import CONDITION_NAMES
+    from edge.synth.imu import MODES as IMU_MODES  # not edge.eval.synthesis: light imports for --help
+    from edge.synth.stereo import RIGS
 
     dataset = groups.add_parser("dataset", help="build the training set from mocap")
     commands = dataset.add_subparsers(dest="command", metavar="SUBCOMMAND")

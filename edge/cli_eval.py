@@ -17,8 +17,9 @@ from edge.cli import EXIT_OK, CliError
 
 
 def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from edge.eval.synthesis import IMU_MODES, RIGS
     from edge.synth.conditions import CONDITION_NAMES
+    from edge.synth.imu import MODES as IMU_MODES  # not edge.eval.synthesis: light imports for --help
+    from edge.synth.stereo import RIGS
 
     p = groups.add_parser("eval", help="evaluate methods on BVH files with synthesised sensors")
     p.add_argument("--bvh", nargs="+", required=True, metavar="PATH", help="BVH files or folders (recursive)")

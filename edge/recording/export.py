@@ -32,7 +32,6 @@ import numpy as np
 from edge.body.rotations import matrix_to_axis_angle, quat_to_matrix
 from edge.body.shape import BodyShape
 from edge.body.skeleton import JOINT_NAMES, PARENTS
-from edge.mocap.bvh_write import BvhWriteError, BvhWriter
 from edge.recording import RecordingError
 from edge.recording.reader import PoseTrack, read_recording
 from edge.recording.replay import TICK_HZ
@@ -96,11 +95,16 @@ def _blocks(n: int, progress: Progress | None) -> Iterator[slice]:
 def _write_bvh(
     poses: PoseTrack, shape: BodyShape, path: Path, result: ExportResult, progress: Progress | None
 ) -> None:
+    from edge.mocap.bvh_write import BvhWriteError, BvhWriter  # here: scipy's rotations take ~0.5 s to import
+
     index = filled_frame_index(poses.t_pose_s, result.rate_hz)  # (F,)
-    with BvhWriter(path, shape, result.rate_hz) as bvh:
-        for block in _blocks(len(index), progress):
-            at = index[block]
-            bvh.write(quat_to_matrix(poses.quat_local_wxyz[at]), poses.root_pos_m[at])
+    try:
+        with BvhWriter(path, shape, result.rate_hz) as bvh:
+            for block in _blocks(len(index), progress):
+                at = index[block]
+                bvh.write(quat_to_matrix(poses.quat_local_wxyz[at]), poses.root_pos_m[at])
+    except BvhWriteError as exc:  # non-finite values in the recorded poses
+        raise RecordingError(f"{exc}") from None
     result.frames = len(index)
     result.filled_frames = len(index) - len(np.unique(index))
 
@@ -187,7 +191,7 @@ def export_recording(
     try:
         _WRITERS[fmt](poses, shape, tmp, result, progress)
         os.replace(tmp, out)
-    except BvhWriteError as exc:  # non-finite values in the recorded poses
+    except RecordingError as exc:
         raise RecordingError(f"{source}: {exc}") from None
     finally:
         tmp.unlink(missing_ok=True)

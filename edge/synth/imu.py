@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation, RotationSpline
 
 from edge.body.fk import forward_kinematics
 from edge.body.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix, rotation_about
@@ -358,6 +357,8 @@ def raw_imu_samples(
     body-frame angular rate, exactly what a gyro strapped to the sensor measures, so integrating the gyro
     gives back the keyed rotations. Accelerations are interpolated linearly: they are already smoothed by
     the central difference, and a spline would ring at the still pre-roll's step."""
+    from scipy.spatial.transform import Rotation, RotationSpline  # not at the top: ~0.3 s to import
+
     n_raw = math.floor((t_key_s[-1] - t_key_s[0]) * raw_rate_hz) + 1
     t_raw_s = t_key_s[0] + np.arange(n_raw) / raw_rate_hz
     spline = RotationSpline(t_key_s, Rotation.from_matrix(rot_world_from_sensor))

@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def gauss_markov(
@@ -23,6 +22,10 @@ def gauss_markov(
 ) -> np.ndarray:
     """Stationary first-order Gauss-Markov (AR(1)) noise (T, *shape) with standard deviation `std` and
     time constant `time_constant_s` (<= 0: white noise) at `fps` frames per second; std 0 draws nothing."""
+    from scipy.signal import (
+        lfilter,
+    )  # here, not at the top: importing scipy.signal takes ~1 s (every CLI start)
+
     if std == 0:
         return np.zeros((n_frames,) + shape)
     phi = math.exp(-1.0 / (fps * time_constant_s)) if time_constant_s > 0 else 0.0
