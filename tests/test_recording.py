@@ -504,3 +504,21 @@ def test_fast_message_walk_equals_mcaps_stream_reader(tmp_path: Path) -> None:
         assert list(iter_messages(path, fast_end)) == reference(path, ref_end), cut
         assert fast_end.ended_cleanly == ref_end.ended_cleanly, cut
     assert fast_end.ended_cleanly is False and len(list(iter_messages(source))) == 1 + 60 + 60
+
+
+def test_a_quiet_pods_partial_batch_goes_out_within_its_age(tmp_path: Path) -> None:
+    """A pod that stops sending (unplugged) does not leave its last samples waiting for a full batch: they go
+    out once the batch is POD_BATCH_MAX_AGE_S old, carried by any other pod's next sample."""
+    from edge.recording.writer import POD_BATCH_MAX_AGE_S
+
+    with Recorder(tmp_path) as rec:
+        for seq in range(3):
+            rec.write_pod_sample("quiet", LOCATIONS[0], sample(seq), seq / 200)
+        time.sleep(1.5 * POD_BATCH_MAX_AGE_S)
+        rec.write_pod_sample("other", LOCATIONS[1], sample(0), 1.0)
+        rec._queue.join()  # what reached the writer, without the flush that status() would do
+        written = rec._messages
+        assert written == 1  # the quiet pod's 3 samples, as one message; the other pod's batch waits
+    kept = read_back(rec.status().path)  # type: ignore[arg-type]
+    quiet = [json.loads(d) for t, _, d in kept if t == "/pods/samples" and json.loads(d)["serial"] == "quiet"]
+    assert [m["seq"] for m in quiet] == [[0, 1, 2]]

@@ -113,6 +113,13 @@ def kit(tmp_path: Path):
         yield kit
 
 
+def stop_service(proc: subprocess.Popen[str]) -> str:
+    """systemctl stop: SIGTERM, then the process's output once it exited."""
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=30)
+    return out
+
+
 def reattached(snapshot: dict) -> bool:
     pods = snapshot.get("pods", [])
     return len(pods) == 6 and all(p["connected"] for p in pods) and sum(p["reconnects"] for p in pods) >= 1
@@ -159,8 +166,7 @@ def test_service_boots_calibrates_records_and_survives(kit, tmp_path: Path) -> N
                 shot = True  # the README's picture: this service, mid-capture
                 chromium(tmp_path / "profile", f"--screenshot={REPO / 'docs' / 'status-page.png'}",
                          "--window-size=1280,900", f"http://127.0.0.1:{port}/")  # fmt: skip
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
+        out = stop_service(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -227,8 +233,7 @@ def test_service_waits_for_a_camera_not_plugged_in(kit, tmp_path: Path) -> None:
             waiting = any("waiting for the camera" in text for _, text in sock.messages)
         time.sleep(2.5)  # a few more watchdog periods while waiting
         page = get_json(f"http://127.0.0.1:{port}/status.json")
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
+        out = stop_service(proc)
     finally:
         if proc.poll() is None:
             proc.kill()

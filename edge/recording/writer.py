@@ -290,6 +290,7 @@ class RecordingSink:
     def _init_sink(self) -> None:
         self._pods_lock = threading.Lock()
         self._pod_batches = {}  # serial -> (location, rows, monotonic time of the first)
+        self._next_age_check_s = 0.0
         self.bad_samples = 0  # non-finite samples refused (counted in the status's dropped_messages)
         self.sink_error = ""
 
@@ -319,10 +320,12 @@ class RecordingSink:
             if len(entry[1]) >= POD_BATCH_SAMPLES:
                 full.append((serial, location, entry[1]))
                 del self._pod_batches[serial]
-            for other, (loc, rows, t_first_s) in list(self._pod_batches.items()):
-                if now_s - t_first_s >= POD_BATCH_MAX_AGE_S:  # a pod that went quiet
-                    full.append((other, loc, rows))
-                    del self._pod_batches[other]
+            if now_s >= self._next_age_check_s:  # not every sample: this runs 1,200 times a second
+                self._next_age_check_s = now_s + POD_BATCH_MAX_AGE_S / 4
+                for other, (loc, rows, t_first_s) in list(self._pod_batches.items()):
+                    if now_s - t_first_s >= POD_BATCH_MAX_AGE_S:  # a pod that went quiet
+                        full.append((other, loc, rows))
+                        del self._pod_batches[other]
         for one_serial, loc, rows in full:
             self._submit_pods(one_serial, loc, rows)
 

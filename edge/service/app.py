@@ -175,7 +175,7 @@ def run_service(
     from edge.fusion.inference import FusionModel
     from edge.output.udp import UdpPoseSender
     from edge.output.vmc import VmcSender
-    from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
+    from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
     from edge.pods.locations import PodLocations
     from edge.pods.manager import ManagerSettings, PodManager
     from edge.runner import CalibrationCollector, TickLoopCounters, tick_loop
@@ -193,7 +193,7 @@ def run_service(
     result: dict = {"calibrated": False, "calibration": None}
     panels: dict[str, Any] = {
         "service": {"state": "waiting for pods", "uptime_s": 0.0, "version": __version__, "error": ""},
-        "expected_locations": [loc.name.lower() for loc in _site_locations()],
+        "expected_locations": [loc.name.lower() for loc in SITE_LOCATIONS],
         "calibration": {"state": "waiting", "subject": config.subject, "detail": ""},
         "recording": _recording_panel(None, None),
         "camera": {
@@ -360,12 +360,6 @@ def _wait_for_camera(config, mailbox, recorder, stop, watchdog, notifier, state,
             watchdog.beat()  # waiting is healthy
             stop.wait(1.0)
     return None
-
-
-def _site_locations():
-    from edge.pipeline import SITE_LOCATIONS
-
-    return SITE_LOCATIONS
 
 
 def _status_line(panels: dict[str, Any]) -> str:
