@@ -20,9 +20,12 @@ State x = [p (3), v (3)]. Each frame, in this order:
    mean trunk keypoint confidence falls); NO update when conf_mean < `dropout_conf`: camera dropout,
    the filter carries the root on the IMU (steps 1-3).
 
-The filter steps are filterpy's (DESIGN.md) written out for this H, which only ever picks the position or
-the velocity block: half the tracker's time per frame (measured 338 -> 165 us), the same numbers
-(tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency only).
+The filter steps are filterpy's (DESIGN.md) written out for this model. Every noise is isotropic (the same
+on x, y and z), F acts on each axis alone and H picks the position or the velocity block, so the 6 x 6
+covariance is always kron(P_axis, I3): the three axes share one 2 x 2 covariance P_axis = [[pp, pv], [pv,
+vv]], and the filter is three 2-state filters with one covariance, in plain floats. The same numbers as
+filterpy's 6-state filter (tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency
+only); one frame went 150 -> 25 us.
 
 Return from dropout without a jump, in two layers:
 - the variance of T is inflated by `return_gain` on the first frame the camera is back after a dropout of
@@ -42,36 +45,50 @@ import numpy as np
 
 from edge.errors import SiposeError
 
-_I3 = np.eye(3)
-_I6 = np.eye(6)
-POS, VEL = slice(0, 3), slice(3, 6)  # the state's blocks; a measurement observes one of them
+Vec3 = tuple[float, float, float]
+AxisCov = tuple[float, float, float]  # (pp, pv, vv): the covariance of one axis's (position, velocity)
+POS, VEL = 0, 1  # the state's blocks; a measurement observes one of them
 
 
 def kf_predict(
-    x: np.ndarray, p_cov: np.ndarray, acc: np.ndarray, dt_s: float, acc_noise_mps2: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Constant-acceleration predict of x = [p, v] (6,), P (6, 6) over dt_s with acceleration `acc` (3,)
-    and white acceleration noise: x = F x + B a, P = F P F^T + Q, Q = B B^T sigma^2 (filterpy's predict)."""
-    f_mat = _I6.copy()
-    f_mat[POS, VEL] = dt_s * _I3
-    b_mat = np.vstack([0.5 * dt_s**2 * _I3, dt_s * _I3])  # (6, 3)
-    x = f_mat @ x + b_mat @ acc
-    p_cov = f_mat @ p_cov @ f_mat.T + (b_mat @ b_mat.T) * acc_noise_mps2**2
-    return x, p_cov
+    pos: Vec3, vel: Vec3, cov: AxisCov, acc: Vec3, dt_s: float, acc_noise_mps2: float
+) -> tuple[Vec3, Vec3, AxisCov]:
+    """Constant-acceleration predict of (p, v) over dt_s with acceleration `acc` and white acceleration
+    noise: x = F x + B a, P = F P F^T + Q with F = [[1, dt], [0, 1]], B = [dt^2 / 2, dt], Q = B B^T sigma^2
+    (filterpy's predict, per axis)."""
+    half_dt2 = 0.5 * dt_s * dt_s
+    pos = tuple(p + v * dt_s + a * half_dt2 for p, v, a in zip(pos, vel, acc, strict=True))  # type: ignore[assignment]
+    vel = tuple(v + a * dt_s for v, a in zip(vel, acc, strict=True))  # type: ignore[assignment]
+    pp, pv, vv = cov
+    q = acc_noise_mps2 * acc_noise_mps2
+    cov = (
+        pp + 2.0 * dt_s * pv + dt_s * dt_s * vv + half_dt2 * half_dt2 * q,
+        pv + dt_s * vv + half_dt2 * dt_s * q,
+        vv + dt_s * dt_s * q,
+    )
+    return pos, vel, cov
 
 
 def kf_update(
-    x: np.ndarray, p_cov: np.ndarray, z: np.ndarray, var: float, block: slice
-) -> tuple[np.ndarray, np.ndarray]:
-    """Update with z (3,) observing x[block] with noise var * I: filterpy's update (Joseph form) with
-    H = [I 0] or [0 I], written for that H (a few 3x3 and 6x3 products instead of generic 6x6 ones)."""
-    s_mat = p_cov[block, block] + var * _I3
-    k_gain = p_cov[:, block] @ np.linalg.inv(s_mat)  # (6, 3)
-    x = x + k_gain @ (z - x[block])
-    i_kh = _I6.copy()
-    i_kh[:, block] -= k_gain
-    p_cov = i_kh @ p_cov @ i_kh.T + var * (k_gain @ k_gain.T)
-    return x, p_cov
+    pos: Vec3, vel: Vec3, cov: AxisCov, z: Vec3, var: float, block: int
+) -> tuple[Vec3, Vec3, AxisCov]:
+    """Update with z observing the position (block POS) or the velocity (VEL) with noise var per axis:
+    filterpy's update in Joseph form, P = (I - K H) P (I - K H)^T + K R K^T, per axis."""
+    pp, pv, vv = cov
+    # o: the observed component's variance, c: the covariance, u: the unobserved one's variance
+    o, u = (pp, vv) if block == POS else (vv, pp)
+    s = o + var
+    k_obs, k_other = o / s, pv / s
+    observed, other = (pos, vel) if block == POS else (vel, pos)
+    innovation = [zi - xi for zi, xi in zip(z, observed, strict=True)]
+    observed = tuple(xi + k_obs * e for xi, e in zip(observed, innovation, strict=True))  # type: ignore[assignment]
+    other = tuple(xi + k_other * e for xi, e in zip(other, innovation, strict=True))  # type: ignore[assignment]
+    o_new = (1.0 - k_obs) ** 2 * o + var * k_obs * k_obs
+    c_new = (1.0 - k_obs) * (pv - o * k_other) + var * k_obs * k_other
+    u_new = u - 2.0 * k_other * pv + k_other * k_other * (o + var)
+    if block == POS:
+        return observed, other, (o_new, c_new, u_new)
+    return other, observed, (u_new, c_new, o_new)
 
 
 class TrackerError(SiposeError):
@@ -120,11 +137,15 @@ class TrackerSettings:
 DEFAULT_TRACKER_SETTINGS = TrackerSettings()
 
 
-def _vec3(name: str, value: object) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise TrackerError(f"{name} = {arr.tolist()!r}, expected 3 finite numbers")
-    return arr
+def _vec3(name: str, value: object) -> Vec3:
+    """3 finite floats from an array-like (the tracker's inputs), or TrackerError."""
+    try:
+        x, y, z = (float(v) for v in np.asarray(value, dtype=np.float64).reshape(-1).tolist())
+    except (ValueError, TypeError):
+        raise TrackerError(f"{name} = {np.asarray(value).tolist()!r}, expected 3 finite numbers") from None
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or np.ndim(value) != 1:
+        raise TrackerError(f"{name} = {np.asarray(value).tolist()!r}, expected 3 finite numbers")
+    return x, y, z
 
 
 class RootTracker:
@@ -132,8 +153,6 @@ class RootTracker:
 
     def __init__(self, settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS) -> None:
         self.settings = settings
-        self._x = np.zeros(6)
-        self._p_cov = np.eye(6)
         self.reset()
 
     # --- state ----------------------------------------------------------------------------------------
@@ -143,13 +162,14 @@ class RootTracker:
     ) -> None:
         """Forget everything; start from a known root state, or (None) from the first frame's network T."""
         s = self.settings
-        self._x = np.zeros(6)
-        self._p_cov = np.diag([s.initial_pos_std_m**2] * 3 + [s.initial_vel_std_mps**2] * 3)
+        self._pos: Vec3 = (0.0, 0.0, 0.0)
+        self._vel: Vec3 = (0.0, 0.0, 0.0)
+        self._cov: AxisCov = (s.initial_pos_std_m**2, 0.0, s.initial_vel_std_mps**2)
         self._initialised = root_pos_camera_m is not None
         if root_pos_camera_m is not None:
-            self._x[POS] = _vec3("root_pos_camera_m", root_pos_camera_m)
+            self._pos = _vec3("root_pos_camera_m", root_pos_camera_m)
         if root_vel_camera_mps is not None:
-            self._x[VEL] = _vec3("root_vel_camera_mps", root_vel_camera_mps)
+            self._vel = _vec3("root_vel_camera_mps", root_vel_camera_mps)
         self._dropout_s = 0.0  # how long the camera has been out (0 while it sees the subject)
         self._since_return_s = math.inf  # time since the camera came back after a dropout
         self.last_pos_correction_m = 0.0  # |position change| applied by the last T update (diagnostic)
@@ -157,12 +177,18 @@ class RootTracker:
     @property
     def root_pos_camera_m(self) -> np.ndarray:
         """(3,) the filtered root position, camera frame."""
-        return self._x[POS].copy()
+        return np.array(self._pos)
 
     @property
     def root_vel_camera_mps(self) -> np.ndarray:
         """(3,) the filtered root velocity, camera frame."""
-        return self._x[VEL].copy()
+        return np.array(self._vel)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(6, 6) the state covariance of [p, v] (kron(P_axis, I3); see the module docstring)."""
+        pp, pv, vv = self._cov
+        return np.kron(np.array([[pp, pv], [pv, vv]]), np.eye(3))
 
     @property
     def in_dropout(self) -> bool:
@@ -195,36 +221,36 @@ class RootTracker:
         acc = _vec3("acc_camera_mps2", acc_camera_mps2)
         t_net = _vec3("t_net", t_net)
         dt_net = _vec3("dt_net", dt_net)
-        contact_prob = np.asarray(contact_prob, dtype=np.float64)
-        if contact_prob.shape != (2,):
-            raise TrackerError(f"contact_prob has shape {contact_prob.shape}, expected (2,)")
+        contact = np.asarray(contact_prob, dtype=np.float64)
+        if contact.shape != (2,):
+            raise TrackerError(f"contact_prob has shape {contact.shape}, expected (2,)")
+        contact_l, contact_r = contact.tolist()
         conf_mean = float(conf_mean) if math.isfinite(conf_mean) else 0.0
         camera_sees = conf_mean >= s.dropout_conf
 
         if not self._initialised:
-            self._x[POS] = t_net
-            self._x[VEL] = dt_net
+            self._pos, self._vel = t_net, dt_net
             self._initialised = True
 
         # 1. predict (constant acceleration over dt)
-        x, p_cov = kf_predict(self._x, self._p_cov, acc, dt_s, s.acc_noise_mps2)
+        pos, vel, cov = kf_predict(self._pos, self._vel, self._cov, acc, dt_s, s.acc_noise_mps2)
 
         # 2. the network's velocity
-        x, p_cov = kf_update(x, p_cov, dt_net, s.vel_noise_mps**2, VEL)
+        pos, vel, cov = kf_update(pos, vel, cov, dt_net, s.vel_noise_mps**2, VEL)
 
         # 3. foot contact: zero-velocity pseudo-measurement of the planted foot
-        if float(np.max(contact_prob)) > s.contact_threshold:
+        if max(contact_l, contact_r) > s.contact_threshold:
+            z_vel: Vec3 | None = dt_net
             if foot_vel_root_rel_camera_mps is not None:
                 foot_vel = np.asarray(foot_vel_root_rel_camera_mps, dtype=np.float64)
                 if foot_vel.shape != (2, 3):
                     raise TrackerError(
                         f"foot_vel_root_rel_camera_mps has shape {foot_vel.shape}, expected (2, 3)"
                     )
-                z_vel = -foot_vel[int(np.argmax(contact_prob))]
-            else:
-                z_vel = dt_net
-            if np.all(np.isfinite(z_vel)):
-                x, p_cov = kf_update(x, p_cov, z_vel, s.contact_vel_noise_mps**2, VEL)
+                planted = foot_vel[0 if contact_l >= contact_r else 1].tolist()
+                z_vel = (-planted[0], -planted[1], -planted[2]) if all(map(math.isfinite, planted)) else None
+            if z_vel is not None:
+                pos, vel, cov = kf_update(pos, vel, cov, z_vel, s.contact_vel_noise_mps**2, VEL)
 
         # 4. the network's position, unless the camera is out
         self.last_pos_correction_m = 0.0
@@ -236,17 +262,18 @@ class RootTracker:
             if self._since_return_s < s.return_ramp_s:
                 inflation = s.return_gain ** (1.0 - self._since_return_s / s.return_ramp_s)
             var_m2 = (s.pos_noise_m / max(conf_mean, 1e-3)) ** 2 * inflation
-            x_before = x
-            x, p_cov = kf_update(x, p_cov, t_net, var_m2, POS)
-            delta = x - x_before  # (6,)
-            step_m = float(np.linalg.norm(delta[POS]))
+            pos_before, vel_before = pos, vel
+            pos, vel, cov = kf_update(pos, vel, cov, t_net, var_m2, POS)
+            step_m = math.dist(pos, pos_before)
             limit_m = s.max_correction_mps * dt_s
-            if step_m > limit_m:
-                x = x_before + delta * (limit_m / step_m)
+            if step_m > limit_m:  # the whole state correction scaled down with the position's
+                scale = limit_m / step_m
+                pos = tuple(b + (a - b) * scale for a, b in zip(pos, pos_before, strict=True))  # type: ignore[assignment]
+                vel = tuple(b + (a - b) * scale for a, b in zip(vel, vel_before, strict=True))  # type: ignore[assignment]
                 step_m = limit_m
             self.last_pos_correction_m = step_m
             self._since_return_s += dt_s
         else:
             self._dropout_s += dt_s
-        self._x, self._p_cov = x, p_cov
-        return self.root_pos_camera_m
+        self._pos, self._vel, self._cov = pos, vel, cov
+        return np.array(pos)

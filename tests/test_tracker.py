@@ -80,7 +80,7 @@ def _dropout_scene(seed: int) -> dict[str, np.ndarray]:
     dt_net = vel + rng.normal(0, 0.1, (n, 3))
     dt_net[out] += np.array([0.08, 0.0, -0.1])  # the IMU-only velocity is biased
     conf = np.where(out, 0.0, 0.85)
-    return {"pos": pos, "acc": acc, "t_net": t_net, "dt_net": dt_net, "conf": conf, "out": out}
+    return {"pos": pos, "vel": vel, "acc": acc, "t_net": t_net, "dt_net": dt_net, "conf": conf, "out": out}
 
 
 def test_two_second_dropout_is_carried_with_bounded_drift() -> None:
@@ -165,16 +165,20 @@ def test_bad_settings_and_inputs_are_refused() -> None:
 
 
 def test_the_filter_steps_are_filterpys() -> None:
-    """kf_predict / kf_update are filterpy's KalmanFilter.predict / update (Joseph form) written for the
-    tracker's block-selecting H: the same state and covariance, step after step."""
+    """kf_predict / kf_update are filterpy's 6-state KalmanFilter.predict / update (Joseph form) for the
+    tracker's isotropic noises and block-selecting H, written per axis: the same state and covariance,
+    step after step."""
     from filterpy.kalman import KalmanFilter
 
     from edge.tracker import POS, VEL, kf_predict, kf_update
 
     rng = np.random.default_rng(11)
     reference = KalmanFilter(dim_x=6, dim_z=3)
-    reference.x, reference.P = rng.normal(size=(6, 1)), np.diag(rng.uniform(0.01, 1.0, 6))
-    x, p_cov = reference.x[:, 0].copy(), reference.P.copy()
+    root = rng.normal(size=(2, 2))
+    cov_axis = root @ root.T + 0.1 * np.eye(2)  # any SPD 2 x 2, shared by the axes
+    reference.x, reference.P = rng.normal(size=(6, 1)), np.kron(cov_axis, np.eye(3))
+    pos, vel = tuple(reference.x[:3, 0]), tuple(reference.x[3:, 0])
+    cov = (cov_axis[0, 0], cov_axis[0, 1], cov_axis[1, 1])
     eye3, zeros3 = np.eye(3), np.zeros((3, 3))
     h_pos, h_vel = np.hstack([eye3, zeros3]), np.hstack([zeros3, eye3])
     for _ in range(300):
@@ -183,10 +187,65 @@ def test_the_filter_steps_are_filterpys() -> None:
         f_mat[:3, 3:] = dt_s * eye3
         b_mat = np.vstack([0.5 * dt_s**2 * eye3, dt_s * eye3])
         reference.predict(u=acc[:, None], B=b_mat, F=f_mat, Q=(b_mat @ b_mat.T) * noise**2)
-        x, p_cov = kf_predict(x, p_cov, acc, dt_s, noise)
+        pos, vel, cov = kf_predict(pos, vel, cov, tuple(acc), dt_s, noise)
         for block in (VEL, POS) if rng.random() < 0.5 else (POS,):
             z, var = rng.normal(size=3), float(rng.uniform(1e-4, 1.0))
             reference.update(z[:, None], R=eye3 * var, H=h_pos if block == POS else h_vel)
-            x, p_cov = kf_update(x, p_cov, z, var, block)
-        np.testing.assert_allclose(x, reference.x[:, 0], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(p_cov, reference.P, rtol=1e-9, atol=1e-12)
+            pos, vel, cov = kf_update(pos, vel, cov, tuple(z), var, block)
+        np.testing.assert_allclose(np.r_[pos, vel], reference.x[:, 0], rtol=1e-9, atol=1e-12)
+        pp, pv, vv = cov
+        np.testing.assert_allclose(np.kron([[pp, pv], [pv, vv]], eye3), reference.P, rtol=1e-9, atol=1e-12)
+
+
+def test_the_tracker_is_filterpys_filter() -> None:
+    """A whole RootTracker run (contact, dropout, the return ramp, the correction limit) against filterpy's
+    6-state filter fed the same predicts and updates: the per-axis covariance loses nothing."""
+    from filterpy.kalman import KalmanFilter
+
+    scene = _dropout_scene(5)
+    settings = TrackerSettings(max_correction_mps=1.0)
+    tracker = RootTracker(settings)
+    tracker.reset(scene["pos"][0], scene["vel"][0])
+    reference = KalmanFilter(dim_x=6, dim_z=3)
+    reference.x = np.r_[scene["pos"][0], scene["vel"][0]][:, None]
+    reference.P = np.diag([settings.initial_pos_std_m**2] * 3 + [settings.initial_vel_std_mps**2] * 3)
+    eye3, zeros3 = np.eye(3), np.zeros((3, 3))
+    h_pos, h_vel = np.hstack([eye3, zeros3]), np.hstack([zeros3, eye3])
+    f_mat = np.eye(6)
+    f_mat[:3, 3:] = DT_S * eye3
+    b_mat = np.vstack([0.5 * DT_S**2 * eye3, DT_S * eye3])
+    contact = np.zeros((len(scene["acc"]), 2))
+    contact[::3, 0] = 0.9  # a planted foot every third frame, with the dT form of the pseudo-measurement
+    since_return_s, dropout_s = np.inf, 0.0
+    for i in range(len(scene["acc"])):
+        tracker.update(scene["acc"][i], scene["t_net"][i], scene["dt_net"][i], float(scene["conf"][i]),
+                       contact[i], DT_S)  # fmt: skip
+        reference.predict(
+            u=scene["acc"][i][:, None], B=b_mat, F=f_mat, Q=(b_mat @ b_mat.T) * settings.acc_noise_mps2**2
+        )
+        reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.vel_noise_mps**2, H=h_vel)
+        if contact[i, 0] > settings.contact_threshold:
+            reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.contact_vel_noise_mps**2, H=h_vel)
+        conf = float(scene["conf"][i])
+        if conf >= settings.dropout_conf:
+            if dropout_s >= settings.return_after_dropout_s:
+                since_return_s = 0.0
+            dropout_s = 0.0
+            inflation = (
+                settings.return_gain ** (1 - since_return_s / settings.return_ramp_s)
+                if since_return_s < settings.return_ramp_s
+                else 1.0
+            )
+            before = reference.x.copy()
+            reference.update(
+                scene["t_net"][i][:, None], R=eye3 * (settings.pos_noise_m / conf) ** 2 * inflation, H=h_pos
+            )
+            step_m = np.linalg.norm(reference.x[:3, 0] - before[:3, 0])
+            if step_m > settings.max_correction_mps * DT_S:
+                reference.x = before + (reference.x - before) * (settings.max_correction_mps * DT_S / step_m)
+            since_return_s += DT_S
+        else:
+            dropout_s += DT_S
+        np.testing.assert_allclose(tracker.root_pos_camera_m, reference.x[:3, 0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tracker.root_vel_camera_mps, reference.x[3:, 0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tracker.covariance, reference.P, rtol=1e-9, atol=1e-12)

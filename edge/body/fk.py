@@ -1,11 +1,13 @@
 """Forward kinematics of the 24-joint skeleton over whole sequences, and its inverse for rotations.
 
 `rot_local[t, i]` is joint i's rotation relative to its parent (`rot_parent_from_joint`), identity in
-the rest pose (T-pose). Joint i sits at `offsets_m[i]` in its parent's frame. Vectorised over T; the
-only Python loop is over the 24 joints (parents come before children).
+the rest pose (T-pose). Joint i sits at `offsets_m[i]` in its parent's frame. Vectorised over T and over
+the joints of one depth in the tree: the only Python loop is over the tree's 9 levels (4 to the feet).
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 
@@ -25,13 +27,34 @@ def _offsets(shape: BodyShape | np.ndarray, n_frames: int) -> np.ndarray:
     return offsets_m
 
 
-def _with_ancestors(joints: tuple[int, ...]) -> frozenset[int]:
+def _index(joints: list[int]) -> slice | np.ndarray:
+    """Joint indices as a slice where they allow one (a view, not a copy: most of FK's time on one frame)."""
+    if all(j == joints[0] for j in joints):
+        return slice(joints[0], joints[0] + 1)  # broadcasts over the level
+    if joints == list(range(joints[0], joints[0] + len(joints))):
+        return slice(joints[0], joints[0] + len(joints))
+    return np.array(joints)
+
+
+@lru_cache(maxsize=32)
+def _levels(joints: tuple[int, ...] | None) -> tuple[tuple[slice | np.ndarray, slice | np.ndarray], ...]:
+    """The joints to compute below the root (`joints` and their ancestors; None: all), grouped by depth in
+    the tree: ((joints, their parents), ...) from the root's children down, so each level needs only the
+    levels above it."""
     needed: set[int] = set()
-    for joint in joints:
-        while joint >= 0 and joint not in needed:
+    for joint in range(N_JOINTS) if joints is None else joints:
+        while joint > 0 and joint not in needed:
             needed.add(joint)
             joint = PARENTS[joint]
-    return frozenset(needed)
+    depth = {0: 0}
+    for joint in range(1, N_JOINTS):  # parents come before children
+        depth[joint] = depth[PARENTS[joint]] + 1
+    levels = []
+    for d in range(1, max(depth.values()) + 1):
+        level = sorted(j for j in needed if depth[j] == d)
+        if level:
+            levels.append((_index(level), _index([PARENTS[j] for j in level])))
+    return tuple(levels)
 
 
 def forward_kinematics(
@@ -59,19 +82,15 @@ def forward_kinematics(
     if root_pos_m.shape != (n_frames, 3):
         raise ShapeError(f"root_pos_m has shape {root_pos_m.shape}, expected ({n_frames}, 3)")
 
-    needed = _with_ancestors(tuple(joints)) if joints is not None else None
-    rot_world = np.full_like(rot_local, np.nan) if needed else np.empty_like(rot_local)  # (T, 24, 3, 3)
-    pos_world_m = np.full((n_frames, N_JOINTS, 3), np.nan) if needed else np.empty((n_frames, N_JOINTS, 3))
+    partial = joints is not None
+    rot_world = np.full_like(rot_local, np.nan) if partial else np.empty_like(rot_local)  # (T, 24, 3, 3)
+    pos_world_m = np.full((n_frames, N_JOINTS, 3), np.nan) if partial else np.empty((n_frames, N_JOINTS, 3))
     rot_world[:, 0] = rot_local[:, 0]
     pos_world_m[:, 0] = root_pos_m
-    for joint in range(1, N_JOINTS):
-        if needed is not None and joint not in needed:
-            continue
-        parent = PARENTS[joint]
-        rot_world[:, joint] = rot_world[:, parent] @ rot_local[:, joint]
-        pos_world_m[:, joint] = (
-            pos_world_m[:, parent] + (rot_world[:, parent] @ offsets_col[:, joint])[..., 0]
-        )
+    for level, parents in _levels(tuple(joints) if partial else None):
+        rot_parent = rot_world[:, parents]  # (T, L, 3, 3)
+        rot_world[:, level] = rot_parent @ rot_local[:, level]
+        pos_world_m[:, level] = pos_world_m[:, parents] + (rot_parent @ offsets_col[:, level])[..., 0]
     return pos_world_m, rot_world
 
 

@@ -115,11 +115,22 @@ def sixd_to_matrix(sixd: np.ndarray) -> np.ndarray:
     r6 = np.asarray(sixd, dtype=np.float64)
     _check_last("sixd", r6, (6,))
     a, b = r6[..., 0:3], r6[..., 3:6]
-    c0 = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - np.sum(c0 * b, axis=-1, keepdims=True) * c0
-    c1 = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    c2 = np.cross(c0, c1)
-    return np.stack([c0, c1, c2], axis=-1)
+    c0 = a / np.sqrt(_sum_last(a * a))
+    b = b - _sum_last(c0 * b) * c0
+    c1 = b / np.sqrt(_sum_last(b * b))
+    rot = np.empty(r6.shape[:-1] + (3, 3))
+    rot[..., :, 0], rot[..., :, 1] = c0, c1
+    # c0 x c1, written out: np.cross costs 4x this on small arrays
+    rot[..., :, 2] = c0[..., _NEXT] * c1[..., _PREV] - c0[..., _PREV] * c1[..., _NEXT]
+    return rot
+
+
+_NEXT, _PREV = [1, 2, 0], [2, 0, 1]
+
+
+def _sum_last(x: np.ndarray) -> np.ndarray:
+    """np.sum(x, axis=-1, keepdims=True) without np.sum's Python wrapper (a third of its cost here)."""
+    return np.add.reduce(x, axis=-1, keepdims=True)
 
 
 def rotation_about(axis: str, angle_rad: np.ndarray) -> np.ndarray:

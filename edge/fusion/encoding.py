@@ -145,10 +145,12 @@ class FrameOutputs:
     contact_prob: np.ndarray  # (..., 2) left, right
 
 
+_PE_FREQS = np.pi * 2.0 ** np.arange(PE_WIDTH)  # (4,)
+
+
 def positional_encoding(u: np.ndarray) -> np.ndarray:
     """(..., D) values in about [0, 1] -> (..., D, 8): sin(2^k pi u) for k < 4, then cos(2^k pi u)."""
-    freqs = np.pi * 2.0 ** np.arange(PE_WIDTH)  # (4,)
-    arg = np.asarray(u, dtype=np.float64)[..., None] * freqs  # (..., D, 4)
+    arg = np.asarray(u, dtype=np.float64)[..., None] * _PE_FREQS  # (..., D, 4)
     return np.concatenate([np.sin(arg), np.cos(arg)], axis=-1)
 
 
@@ -164,16 +166,6 @@ def root_rotation_camera(inputs: FrameInputs) -> np.ndarray:
     return np.asarray(inputs.rot_camera_from_world) @ np.asarray(inputs.imu_rot_world_from_bone)[..., 0, :, :]
 
 
-def _keypoint_block(u: np.ndarray, conf: np.ndarray) -> np.ndarray:
-    """u (..., K, 3) in [0, 1], conf (..., K) -> (..., K * 25): per keypoint PE (24), conf; PE 0 if unseen."""
-    seen = (conf > 0)[..., None, None]  # (..., K, 1, 1)
-    pe = np.where(seen, positional_encoding(u), 0.0)  # (..., K, 3, 8)
-    lead = pe.shape[:-3]
-    pe = pe.reshape(lead + (pe.shape[-3], 3 * PE_VALUES))  # (..., K, 24)
-    block = np.concatenate([pe, conf[..., None]], axis=-1)  # (..., K, 25)
-    return block.reshape(lead + (-1,))
-
-
 def normalise_root_relative(p_r_m: np.ndarray, conf: np.ndarray) -> np.ndarray:
     """p_R (..., 17, 3) -> [0, 1] per frame and axis by the min and max over the seen keypoints (paper)."""
     seen = (conf > 0)[..., None]  # (..., 17, 1)
@@ -187,38 +179,67 @@ def normalise_root_relative(p_r_m: np.ndarray, conf: np.ndarray) -> np.ndarray:
     return np.where(seen, u, 0.0)
 
 
+_TRUNK = list(COCO_TRUNK9)
+_MEAN_BONES_M = MEAN_BODY.bone_lengths_m
+
+
+def _with_lead(value: np.ndarray, lead: tuple[int, ...], tail: tuple[int, ...]) -> np.ndarray:
+    """`value` as float64 with the leading dims `lead` (broadcast only when it has fewer)."""
+    arr = np.asarray(value, np.float64)
+    return arr if arr.shape == lead + tail else np.broadcast_to(arr, lead + tail)
+
+
 def encode(inputs: FrameInputs, use_shape: bool = True) -> np.ndarray:
-    """FrameInputs with leading dims (...) -> x (..., N_INPUT) float32 (blocks in the module docstring)."""
+    """FrameInputs with leading dims (...) -> x (..., N_INPUT) float32 (blocks in the module docstring).
+
+    Every PE of a frame (the accelerations, the trunk's p_C and the keypoints' p_R: 96 scalars) is one
+    sin/cos call; a keypoint block is then [PE (24) per keypoint (0 if unseen)] + [conf] per keypoint."""
     lead = inputs.leading_shape()
-    rot = np.broadcast_to(np.asarray(inputs.imu_rot_world_from_bone, np.float64), lead + (N_IMU, 3, 3))
-    acc = np.broadcast_to(np.asarray(inputs.imu_acc_world_mps2, np.float64), lead + (N_IMU, 3))
-    rot_cw = np.broadcast_to(np.asarray(inputs.rot_camera_from_world, np.float64), lead + (3, 3))
-    p_c = np.broadcast_to(np.asarray(inputs.p_c_m, np.float64), lead + (N_KP, 3))
-    p_r = np.broadcast_to(np.asarray(inputs.p_r_m, np.float64), lead + (N_KP, 3))
-    conf = np.broadcast_to(np.asarray(inputs.conf, np.float64), lead + (N_KP,))
-    bones = np.broadcast_to(np.asarray(inputs.bone_lengths_m, np.float64), lead + (N_BONES,))
+    rot = _with_lead(inputs.imu_rot_world_from_bone, lead, (N_IMU, 3, 3))
+    acc = _with_lead(inputs.imu_acc_world_mps2, lead, (N_IMU, 3))
+    rot_cw = _with_lead(inputs.rot_camera_from_world, lead, (3, 3))
+    p_c = _with_lead(inputs.p_c_m, lead, (N_KP, 3))
+    p_r = _with_lead(inputs.p_r_m, lead, (N_KP, 3))
+    conf = _with_lead(inputs.conf, lead, (N_KP,))
 
     rot_root = rot[..., 0, :, :]  # (..., 3, 3) world_from_root
-    rot_root_t = np.swapaxes(rot_root, -1, -2)[..., None, :, :]  # (..., 1, 3, 3)
-    rel = rot_root_t @ rot[..., 1:, :, :]  # (..., 5, 3, 3)
+    rot_root_t = np.swapaxes(rot_root, -1, -2)
+    rel = rot_root_t[..., None, :, :] @ rot[..., 1:, :, :]  # (..., 5, 3, 3)
     imu_rot = matrix_to_6d(rel).reshape(lead + (-1,))  # (..., 30)
     imu_root_cam = matrix_to_6d(rot_cw @ rot_root)  # (..., 6)
-    acc_rel = np.concatenate([acc[..., :1, :], acc[..., 1:, :] - acc[..., :1, :]], axis=-2)  # (..., 6, 3)
-    acc_root = (rot_root_t @ acc_rel[..., None])[..., 0] / ACC_SCALE_MPS2  # (..., 6, 3), about [-1, 1]
-    imu_acc = positional_encoding(0.5 * (acc_root + 1.0)).reshape(lead + (-1,))  # (..., 144)
+    acc_rel = acc - acc[..., :1, :]
+    acc_rel[..., 0, :] = acc[..., 0, :]  # (..., 6, 3): the pelvis's own, the others relative to it
+    acc_root = (rot_root_t[..., None, :, :] @ acc_rel[..., None])[..., 0] / ACC_SCALE_MPS2  # about [-1, 1]
 
-    trunk = list(COCO_TRUNK9)
-    u_c = (p_c[..., trunk, :] - P_C_LO_M) / (P_C_HI_M - P_C_LO_M)  # (..., 9, 3)
-    trunk_block = _keypoint_block(u_c, conf[..., trunk])  # (..., 225)
-    kp_block = _keypoint_block(normalise_root_relative(p_r, conf), conf)  # (..., 425)
+    u_acc = 0.5 * (acc_root + 1.0)  # (..., 6, 3)
+    u_c = (p_c[..., _TRUNK, :] - P_C_LO_M) / (P_C_HI_M - P_C_LO_M)  # (..., 9, 3)
+    u_r = normalise_root_relative(p_r, conf)  # (..., 17, 3)
+    pe = positional_encoding(np.concatenate([u_acc, u_c, u_r], -2))  # (..., 32, 3, 8)
+    seen = np.concatenate([np.ones(lead + (N_IMU,), bool), conf[..., _TRUNK] > 0, conf > 0], -1)
+    pe = np.where(seen[..., None, None], pe, 0.0).reshape(lead + (N_IMU + N_TRUNK + N_KP, 3 * PE_VALUES))
+    trunk_conf, kp_conf = conf[..., _TRUNK, None], conf[..., None]
+    trunk_block = np.concatenate([pe[..., N_IMU : N_IMU + N_TRUNK, :], trunk_conf], -1)  # (..., 9, 25)
+    kp_block = np.concatenate([pe[..., N_IMU + N_TRUNK :, :], kp_conf], -1)  # (..., 17, 25)
 
     if use_shape:
-        shape = (bones - MEAN_BODY.bone_lengths_m) / SHAPE_SCALE_M  # (..., 23)
+        bones = _with_lead(inputs.bone_lengths_m, lead, (N_BONES,))
+        shape = (bones - _MEAN_BONES_M) / SHAPE_SCALE_M  # (..., 23)
     else:
         shape = np.zeros(lead + (N_BONES,))
-    x = np.concatenate([imu_rot, imu_root_cam, imu_acc, trunk_block, kp_block, shape], axis=-1)
+    x = np.concatenate(
+        [
+            imu_rot,
+            imu_root_cam,
+            pe[..., :N_IMU, :].reshape(lead + (-1,)),  # imu_acc (..., 144)
+            trunk_block.reshape(lead + (-1,)),
+            kp_block.reshape(lead + (-1,)),
+            shape,
+        ],
+        axis=-1,
+        dtype=np.float32,
+    )
     assert x.shape[-1] == N_INPUT
-    return x.astype(np.float32)
+    return x
 
 
 def targets(

@@ -83,12 +83,14 @@ class FusionPipeline:
         rot_cw = np.asarray(frames.rot_camera_from_world, dtype=np.float64)
         rot_local = out.rot_local[None] if single else out.rot_local
         pos_rel_m, _ = forward_kinematics(rot_local, self.shape, joints=FOOT_JOINTS)  # (T, 24, 3), feet only
-        feet_cam_m = np.einsum("...ij,tfj->tfi", rot_cw, pos_rel_m[:, list(FOOT_JOINTS)])  # (T, 2, 3)
+        rot_cw_t = np.swapaxes(rot_cw, -1, -2)
+        feet_cam_m = pos_rel_m[:, list(FOOT_JOINTS)] @ rot_cw_t  # (T, 2, 3); rows: R p
         prev = feet_cam_m[:1] if self._feet_prev_camera_m is None else self._feet_prev_camera_m[None]
         foot_vel_mps = np.diff(np.concatenate([prev, feet_cam_m]), axis=0) / dt_s
         self._feet_prev_camera_m = feet_cam_m[-1]
         acc_world = np.asarray(frames.imu_acc_world_mps2, dtype=np.float64)[..., PELVIS, :]
-        acc_cam = np.einsum("...ij,...j->...i", rot_cw, acc_world)
+        acc_cam = acc_world[..., None, :] @ rot_cw_t  # (..., 1, 3)
+        acc_cam = acc_cam[..., 0, :]
         t_meas, conf_mean = position_measurement(
             frames.p_c_m, frames.conf, rot_cw @ rot_world_from_root, self.shape
         )
