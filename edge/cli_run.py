@@ -50,6 +50,7 @@ class RunConfig:
     vmc: str | None = None
     model: str = "sipose_fusion"
     seconds: float | None = None
+    tick_cpu: int | str | None = "auto"  # the tick loop's own CPU (edge.runner.TickCpu); null: no pinning
 
     @classmethod
     def load(cls, path: Path) -> RunConfig:
@@ -68,6 +69,12 @@ class RunConfig:
             raise RunConfigError(f"{path}: reference_s must be > 0.5 s, got {config.reference_s!r}")
         if set(config.pods) - {"urls", "scan_usb"}:
             raise RunConfigError(f"{path}: pods takes 'urls' and 'scan_usb', got {sorted(config.pods)}")
+        from edge.runner import TickCpu, TickCpuError
+
+        try:
+            TickCpu(config.tick_cpu)
+        except TickCpuError as exc:
+            raise RunConfigError(f"{path}: {exc}") from None
         return config
 
 

@@ -37,7 +37,7 @@ from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
 from edge.recording.process import RecorderProcess
-from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickLoopCounters, tick_loop
+from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickCpu, TickLoopCounters, tick_loop
 from edge.synth.imu import write_raw_csv
 from edge.synth.scene import Scene, build_scene
 
@@ -106,6 +106,7 @@ def run_demo(
     udp_address: str = DEFAULT_ADDRESS,
     model_dir: Path | None = None,
     record: bool = False,
+    tick_cpu: int | str | None = "auto",
 ) -> dict:
     from edge.eval.fusion_methods import FUSION_MODEL_NAME
     from edge.fusion.inference import FusionModel, FusionModelError
@@ -124,36 +125,40 @@ def run_demo(
     clip_start_s, clip_end_s = scene.window("clip")
     link_drop_s = clip_start_s + 0.3 * (clip_end_s - clip_start_s)
 
-    sims: list[SimPod] = []
-    mailbox = KeypointMailbox()
-    # Every raw input and every pose, written by a recording process of its own (edge.recording.process).
-    recorder = RecorderProcess(out_dir / "recordings") if record else None
-    camera = SimCamera(scene, boot_s, mailbox, recorder)
-    try:
-        for i, ppm in enumerate(CLOCK_PPM):
-            t_raw, gyr, acc = scene.streams.raws[i]
-            csv = write_raw_csv(pods_dir / f"raw-{i}.csv", t_raw, gyr, acc)
-            # One pod's link drops once mid-clip (the host connects before the boot, so + BOOT_DELAY_S).
-            drop_after_s = link_drop_s + BOOT_DELAY_S if i == 3 else None
-            sim = SimPod(
-                default_serial(i), default_location(i), motion=csv, clock_ppm=ppm, jitter_us=JITTER_US,
-                boot_at_ns=boot_ns, disconnect_after_s=drop_after_s,
-            )  # fmt: skip
-            sims.append(sim.start())
-        settings = ManagerSettings(urls=tuple(sim.url for sim in sims), scan_usb=False)
-        with PodManager(settings, PodLocations()) as manager:
-            if recorder is not None:
-                manager.on_sample = recorder.write_pod_sample
-            if not manager.wait_for_pods(len(sims), timeout_s=5.0 + BOOT_DELAY_S):
-                raise DemoError("the simulated pods did not attach within 6 s")
-            camera.start()
-            result = _capture(manager, mailbox, scene, boot_s, model, out_dir, udp_address, recorder)
-            stats = manager.stats()
-    finally:
-        camera.stop()
-        for sim in sims:
-            sim.stop()
-        recording = recorder.close() if recorder is not None else None
+    # The simulators, the pod readers, the camera and the recorder run on the other CPUs (edge.runner).
+    with TickCpu(tick_cpu) as cpus:
+        sims: list[SimPod] = []
+        mailbox = KeypointMailbox()
+        # Every raw input and every pose, written by a recording process of its own (edge.recording.process).
+        recorder = RecorderProcess(out_dir / "recordings") if record else None
+        camera = SimCamera(scene, boot_s, mailbox, recorder)
+        try:
+            for i, ppm in enumerate(CLOCK_PPM):
+                t_raw, gyr, acc = scene.streams.raws[i]
+                csv = write_raw_csv(pods_dir / f"raw-{i}.csv", t_raw, gyr, acc)
+                # One pod's link drops once mid-clip (the host connects before the boot, so + BOOT_DELAY_S).
+                drop_after_s = link_drop_s + BOOT_DELAY_S if i == 3 else None
+                sim = SimPod(
+                    default_serial(i), default_location(i), motion=csv, clock_ppm=ppm, jitter_us=JITTER_US,
+                    boot_at_ns=boot_ns, disconnect_after_s=drop_after_s,
+                )  # fmt: skip
+                sims.append(sim.start())
+            settings = ManagerSettings(urls=tuple(sim.url for sim in sims), scan_usb=False)
+            with PodManager(settings, PodLocations()) as manager:
+                if recorder is not None:
+                    manager.on_sample = recorder.write_pod_sample
+                if not manager.wait_for_pods(len(sims), timeout_s=5.0 + BOOT_DELAY_S):
+                    raise DemoError("the simulated pods did not attach within 6 s")
+                camera.start()
+                result = _capture(
+                    manager, mailbox, scene, boot_s, model, out_dir, udp_address, recorder, cpus
+                )
+                stats = manager.stats()
+        finally:
+            camera.stop()
+            for sim in sims:
+                sim.stop()
+            recording = recorder.close() if recorder is not None else None
     result["pods"] = [
         {"serial": s.serial, "location": s.location.name.lower(), "samples": s.samples,
          "missing_samples": s.missing_samples, "bad_reports": s.bad_reports, "reconnects": s.reconnects,
@@ -169,7 +174,15 @@ def run_demo(
 
 
 def _capture(
-    manager, mailbox, scene: Scene, boot_s: float, model, out_dir: Path, udp_address: str, recorder
+    manager,
+    mailbox,
+    scene: Scene,
+    boot_s: float,
+    model,
+    out_dir: Path,
+    udp_address: str,
+    recorder,
+    cpus: TickCpu,
 ) -> dict:
     """Tick at the camera frames: calibrate on the T-pose (edge.runner), then run the pipeline."""
     ref0_s, ref1_s = scene.window("reference")
@@ -179,6 +192,7 @@ def _capture(
     calibration_info: dict = {}
     est_rot, est_root, est_frame, latency_ms = [], [], [], []
     udp = UdpPoseSender(udp_address)
+    cpus.pin_tick_thread()
     try:
         loop = tick_loop(
             manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips
@@ -221,6 +235,7 @@ def _capture(
     estimate = (np.array(est_frame), np.array(est_rot), np.array(est_root), np.array(latency_ms))
     result = _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
     result["ticks_skipped"] = skips.skipped  # behind real time (the calibration's fit, a busy CPU)
+    result["tick_cpu"] = cpus.cpu
     return result
 
 
@@ -323,7 +338,8 @@ def format_summary(result: dict) -> str:
         f"{cal['bone_length_error_mm_mean']:.1f} mm (mean)",
         f"frames: {result['frames']} poses, {result['camera_dropout_frames_carried']} carried through the "
         "camera dropout",
-        f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms",
+        f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms"
+        + (f" (tick loop on CPU {result['tick_cpu']} alone)" if result.get("tick_cpu") is not None else ""),
         f"accuracy: JPE {acc['jpe_mm']:.1f} mm, SIP {acc['sip_deg']:.1f} deg, "
         f"angle {acc['angle_deg']:.1f} deg, "
         f"TE {acc['te_cm']:.1f} cm (camera {te_cam:.1f} cm, dropout {te_drop:.1f} cm)",

@@ -4,6 +4,10 @@
   arrived (at most `lag_s`), then hand out the pods resampled there and the keypoint frame that belongs to the
   tick. A tick processed late (a busy CPU) still gets its own inputs: the pods keep seconds of samples and
   the mailbox a second of frames; its latency shows it.
+- `TickCpu`: the tick loop on a CPU of its own. Everything the run starts (pod readers, the camera thread,
+  the recorder process, the simulators) runs on the other CPUs, and the tick thread alone on the last one:
+  sharing a core with them, the step's own CPU time measured 1.8x longer (caches, context switches), and
+  the latency's p99 doubled.
 - `CalibrationCollector`: the appliance needs no screen. From switch-on it keeps every tick's pod samples
   (in the pods' own worlds) and lifted keypoints; the T-pose detector watches the keypoints, and when it
   says ready, the calibration session (edge.calibration.session) runs on what was collected: the heading
@@ -15,6 +19,8 @@ Used by `sipose demo` (simulated pods and camera) and `sipose run` (real devices
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -25,6 +31,7 @@ from edge.calibration import CalibrationRefused
 from edge.calibration.imu import PodWindow
 from edge.calibration.session import Capture, SessionResult, calibrate_capture
 from edge.calibration.tpose import TPoseDetector, TPoseState, TPoseStatus
+from edge.errors import SiposeError
 from edge.perception.stage import LiftedKeypoints
 from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings
 from edge.pods.manager import PodManager, TickSample
@@ -33,6 +40,52 @@ from edge.pods.protocol import BodyLocation
 # The longest a tick waits for the pod samples after it (5 ms at 200 Hz plus link jitter); a pod that is
 # later than this (or gone) is resampled from what it has, or held (edge.pipeline).
 DEFAULT_LAG_S = 0.012
+
+
+class TickCpuError(SiposeError):
+    """A tick_cpu setting that names no usable CPU."""
+
+
+class TickCpu:
+    """Give the tick loop a CPU of its own (see the module docstring), as a context:
+
+        with TickCpu("auto") as cpus:   # from here the calling thread runs on the other CPUs, and so does
+            ...start pods, camera, recorder...   # every thread and process it starts
+            cpus.pin_tick_thread()      # then the calling thread moves to the tick CPU alone
+            for tick in tick_loop(...): ...
+                                        # on exit the calling thread may run anywhere again
+
+    `setting`: "auto" (the highest CPU this process may use, when it may use at least two), a CPU number, or
+    None (no pinning). Where the OS has no CPU affinity (macOS), nothing is pinned."""
+
+    def __init__(self, setting: int | str | None = "auto") -> None:
+        self.allowed = frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else frozenset()
+        self.cpu = self._choose(setting)
+
+    def _choose(self, setting: int | str | None) -> int | None:
+        if setting is None or len(self.allowed) < 2:
+            return None
+        if setting == "auto":
+            return max(self.allowed)
+        if isinstance(setting, bool) or not isinstance(setting, int) or setting not in self.allowed:
+            raise TickCpuError(
+                f'tick_cpu = {setting!r}: expected "auto", null or one of the CPUs {sorted(self.allowed)}'
+            )
+        return setting
+
+    def __enter__(self) -> TickCpu:
+        if self.cpu is not None:
+            os.sched_setaffinity(threading.get_native_id(), self.allowed - {self.cpu})
+        return self
+
+    def pin_tick_thread(self) -> None:
+        """Move the calling thread (the tick loop's) onto the tick CPU."""
+        if self.cpu is not None:
+            os.sched_setaffinity(threading.get_native_id(), {self.cpu})
+
+    def __exit__(self, *exc: object) -> None:
+        if self.cpu is not None:
+            os.sched_setaffinity(threading.get_native_id(), self.allowed)
 
 
 @dataclass(frozen=True)

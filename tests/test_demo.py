@@ -4,6 +4,7 @@ calibration session, the shipped int8 model, the UDP stream, and the files it wr
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,6 +43,9 @@ def test_demo_runs_and_reports_honest_figures(tmp_path: Path) -> None:
     assert acc["te_cm_camera"] < 40.0 and acc["te_cm_dropout"] < 80.0
     lat = summary["latency_ms"]
     assert 0.0 < lat["p50"] <= lat["p99"] < 1000.0
+    # The tick loop ran on a CPU of its own where there are two (edge.runner.TickCpu).
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    assert summary["tick_cpu"] == (max(allowed) if len(allowed) >= 2 else None)
 
     # Six pods; the one whose link dropped came back.
     pods = summary["pods"]

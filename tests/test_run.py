@@ -4,7 +4,10 @@ path (camera thread, self-calibration, stored calibration, UDP and VMC sinks).""
 from __future__ import annotations
 
 import json
+import os
 import socket
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -12,6 +15,7 @@ import pytest
 from simkit import sim_kit  # the tests folder is on sys.path
 
 from edge import cli_run
+from edge.runner import TickCpu, TickCpuError
 
 
 def test_config_errors_are_clear(tmp_path: Path) -> None:
@@ -25,6 +29,38 @@ def test_config_errors_are_clear(tmp_path: Path) -> None:
     bad.write_text('{"reference_s": 0.1}')
     with pytest.raises(cli_run.RunConfigError, match="reference_s"):
         cli_run.RunConfig.load(bad)
+    if len(os.sched_getaffinity(0)) >= 2:
+        bad.write_text('{"tick_cpu": 4096}')
+        with pytest.raises(cli_run.RunConfigError, match="tick_cpu"):
+            cli_run.RunConfig.load(bad)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="pinning needs two CPUs")
+def test_the_tick_thread_gets_a_cpu_of_its_own() -> None:
+    """What starts inside TickCpu runs on the other CPUs (a thread, and a real child process); the pinned
+    thread runs on the tick CPU alone; leaving gives the calling thread every CPU back."""
+    allowed = os.sched_getaffinity(0)
+    seen: dict[str, set[int]] = {}
+    with TickCpu("auto") as cpus:
+        assert cpus.cpu == max(allowed)
+        helper = threading.Thread(target=lambda: seen.update(helper=os.sched_getaffinity(0)))
+        helper.start()
+        child = subprocess.run(
+            [sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        cpus.pin_tick_thread()
+        seen["tick"] = os.sched_getaffinity(0)
+        helper.join()
+    assert seen["helper"] == allowed - {cpus.cpu}
+    assert json.loads(child.stdout) == sorted(allowed - {cpus.cpu})
+    assert seen["tick"] == {cpus.cpu}
+    assert os.sched_getaffinity(0) == allowed
+    with TickCpu(None) as none:
+        none.pin_tick_thread()
+        assert none.cpu is None and os.sched_getaffinity(0) == allowed
+    with pytest.raises(TickCpuError, match="tick_cpu"):
+        TickCpu(max(allowed) + 1)
 
 
 def test_run_calibrates_itself_and_streams(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -11,7 +11,9 @@ the line (a clock jump) restarts the fit.
 
 To keep the cost flat at 200 Hz the window is binned: each bin keeps only its lowest point (lowest
 against the current slope), and the hull is rebuilt over the bins when a bin gets a new lowest point
-or a point arrives under the line.
+or a point arrives under the line. Only the newest bin changes between bins starting (every `bin_s`), so
+the hull of the others (and their x sum) is kept and the newest point is pushed onto a copy of it: the
+monotone chain is incremental, so that is the same hull, found in a few steps instead of 200.
 """
 
 from __future__ import annotations
@@ -70,6 +72,8 @@ class ClockFit:
         self._last_t_pod_us = 0
         # Each bin: [bin index, x_s (pod seconds since t_pod0), y_s (host seconds since t_host0)].
         self._bins: deque[list[float]] = deque()
+        # The lower hull and the x sum of every bin but the newest (None: rebuild at the next refit).
+        self._settled: tuple[list[tuple[float, float]], float] | None = None
         self._slope = 1.0 + self.settings.prior_drift_ppm * 1e-6
         self._x_ref_s = 0.0
         self._y_ref_s = 0.0
@@ -133,15 +137,21 @@ class ClockFit:
         oldest_index = index - round(self.settings.window_s / self.settings.bin_s)
         while bins[0][0] <= oldest_index:
             bins.popleft()
+        self._settled = None
         return True
 
     def _refit(self) -> None:
-        points = [(b[1], b[2]) for b in self._bins]
-        if len(points) == 1 or self.span_s < self.settings.min_fit_span_s:
+        if len(self._bins) == 1 or self.span_s < self.settings.min_fit_span_s:
+            points = [(b[1], b[2]) for b in self._bins]
             self._fit_offset_only(points, 1.0 + self.settings.prior_drift_ppm * 1e-6)
             return
-        hull = _lower_hull(points)
-        x_centre_s = sum(p[0] for p in points) / len(points)
+        if self._settled is None:
+            settled = [(b[1], b[2]) for b in list(self._bins)[:-1]]
+            self._settled = (_lower_hull(settled), sum(p[0] for p in settled))
+        hull_settled, x_sum_settled = self._settled
+        newest = (self._bins[-1][1], self._bins[-1][2])
+        hull = _lower_hull([newest], hull_settled.copy())
+        x_centre_s = (x_sum_settled + newest[0]) / len(self._bins)
         for (x1, y1), (x2, y2) in zip(hull, hull[1:], strict=False):
             if x2 >= x_centre_s:
                 slope = (y2 - y1) / (x2 - x1)
@@ -171,9 +181,12 @@ class ClockFit:
         return self._t_pod0_us + x_s * US_PER_S
 
 
-def _lower_hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """Andrew's monotone chain, lower half; `points` are already sorted by x."""
-    hull: list[tuple[float, float]] = []
+def _lower_hull(
+    points: list[tuple[float, float]], hull: list[tuple[float, float]] | None = None
+) -> list[tuple[float, float]]:
+    """Andrew's monotone chain, lower half; `points` are already sorted by x. `hull`: the lower hull of
+    points before these (extended in place), so a hull grows a point at a time."""
+    hull = [] if hull is None else hull
     for p in points:
         while len(hull) >= 2:
             (ox, oy), (ax, ay) = hull[-2], hull[-1]

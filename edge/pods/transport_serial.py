@@ -4,9 +4,12 @@ URL forms:
   serial:///dev/ttyACM0        a UART or USB CDC port (baud rate is irrelevant for CDC; UART runs 921600)
   sim://127.0.0.1:PORT         the pod simulator's TCP port, opened with pyserial's `socket://`
 
-A reader thread owns the port's input side: it decodes frames and files input reports and feature answers
-in two separate buffers, so a GET_FEATURE answer is never lost among samples and samples keep flowing
-while a command waits. Writes happen on the caller's thread.
+The port's input side is read by whichever caller needs data (no thread of its own): one caller at a time
+reads, decodes the frames and files input reports and feature answers in two separate buffers, and the
+others wait for what it files. So a GET_FEATURE answer is never lost among samples, samples keep flowing
+while a command waits, and a report reaches `read_report` with no hand-over between threads (the manager's
+reader thread reads the port itself: one thread wake per report instead of two). Writes happen on the
+caller's thread.
 """
 
 from __future__ import annotations
@@ -52,55 +55,66 @@ class SerialPodTransport(PodTransport):
         self._feature_lock = threading.Lock()  # one GET_FEATURE in flight, so answers pair with requests
         self._gone: str | None = None  # why the link is gone, once it is
         self._closing = False
-        self._reader = threading.Thread(target=self._read_loop, name=f"pod-reader {url}", daemon=True)
-        self._reader.start()
+        self._reading = False  # a caller is reading the port (the others wait on _cond)
+        self._port_timeout_s = _READ_POLL_S
 
     @property
     def bad_frame_count(self) -> int:
         return self._decoder.bad_frame_count
 
-    # --- reader thread ---------------------------------------------------------------------------------
+    # --- reading the port ------------------------------------------------------------------------------
 
-    def _read_loop(self) -> None:
-        while not self._closing:
-            try:
-                chunk = self._read_available()
-            except (serial.SerialException, OSError, TypeError, AttributeError) as err:
-                # TypeError/AttributeError: pyserial's internals after a concurrent close of the fd.
-                self._mark_gone(f"link lost: {err}")
-                return
-            if not chunk:
-                continue
-            frames = self._decoder.feed(chunk)
-            if frames:
-                self._file(frames)
+    def _wait_or_read(self, deadline_s: float) -> None:
+        """Called with _cond held and nothing yet for the caller: read the port once (up to one poll period,
+        at most until `deadline_s`) if no other caller is reading it, else wait for what that one files."""
+        remaining_s = deadline_s - time.monotonic()
+        if remaining_s <= 0:
+            return
+        if self._reading:
+            self._cond.wait(remaining_s)
+            return
+        self._reading = True
+        self._cond.release()
+        try:
+            chunk = self._read_available(min(remaining_s, _READ_POLL_S))
+            frames = self._decoder.feed(chunk) if chunk else []
+        except (serial.SerialException, OSError, TypeError, AttributeError) as err:
+            # TypeError/AttributeError: pyserial's internals after a concurrent close of the fd.
+            frames, lost = [], f"link lost: {err}" if not self._closing else "closed"
+        else:
+            lost = None
+        finally:
+            self._cond.acquire()
+            self._reading = False
+        self._file(frames)
+        if lost is not None and self._gone is None:
+            self._gone = lost
+        self._cond.notify_all()
 
-    def _read_available(self) -> bytes:
-        """Wait up to one poll period for a byte, then take everything already received, unbatched."""
+    def _read_available(self, timeout_s: float) -> bytes:
+        """Wait up to `timeout_s` for a byte, then take everything already received, unbatched."""
+        if timeout_s != self._port_timeout_s:
+            self._port.timeout = self._port_timeout_s = timeout_s
         chunk = self._port.read(1)
         if not chunk:
             return chunk
         if self._drain_nonblocking:
-            self._port.timeout = 0
-            try:
-                return chunk + self._port.read(_DRAIN_SIZE)
-            finally:
-                self._port.timeout = _READ_POLL_S
+            self._port.timeout = self._port_timeout_s = 0
+            return chunk + self._port.read(_DRAIN_SIZE)
         waiting = self._port.in_waiting
         return chunk + self._port.read(waiting) if waiting else chunk
 
     def _file(self, frames: list[tuple[Channel, bytes]]) -> None:
-        with self._cond:
-            for channel, body in frames:
-                if channel == Channel.INPUT:
-                    if len(self._inputs) >= INPUT_BUFFER_REPORTS:
-                        self._inputs.popleft()
-                        self.overrun_count += 1
-                    self._inputs.append(body)
-                elif channel == Channel.FEATURE:
-                    self._features.append(body)
-                # GET_FEATURE / SET_FEATURE are host -> pod; a pod never sends them, so ignore them.
-            self._cond.notify_all()
+        """File decoded frames (caller holds _cond)."""
+        for channel, body in frames:
+            if channel == Channel.INPUT:
+                if len(self._inputs) >= INPUT_BUFFER_REPORTS:
+                    self._inputs.popleft()
+                    self.overrun_count += 1
+                self._inputs.append(body)
+            elif channel == Channel.FEATURE:
+                self._features.append(body)
+            # GET_FEATURE / SET_FEATURE are host -> pod; a pod never sends them, so ignore them.
 
     def _mark_gone(self, why: str) -> None:
         with self._cond:
@@ -111,15 +125,14 @@ class SerialPodTransport(PodTransport):
     # --- PodTransport ----------------------------------------------------------------------------------
 
     def read_report(self, timeout_s: float) -> bytes | None:
-        deadline = time.monotonic() + timeout_s
+        deadline_s = time.monotonic() + timeout_s
         with self._cond:
             while not self._inputs:
                 # Reports already received are delivered before the disconnect is.
                 self._raise_if_gone()
-                remaining_s = deadline - time.monotonic()
-                if remaining_s <= 0:
+                if time.monotonic() >= deadline_s:
                     return None
-                self._cond.wait(remaining_s)
+                self._wait_or_read(deadline_s)
             return self._inputs.popleft()
 
     def get_feature(self, report_id: int) -> bytes:
@@ -129,7 +142,7 @@ class SerialPodTransport(PodTransport):
                 # A late answer to an earlier, timed-out request must not be taken for this one.
                 self._features.clear()
             self._write(encode_frame(Channel.GET_FEATURE, bytes([report_id])))
-            deadline = time.monotonic() + self.feature_timeout_s
+            deadline_s = time.monotonic() + self.feature_timeout_s
             with self._cond:
                 while True:
                     while self._features:
@@ -137,13 +150,12 @@ class SerialPodTransport(PodTransport):
                         if answer[0] == report_id:
                             return answer
                     self._raise_if_gone()
-                    remaining_s = deadline - time.monotonic()
-                    if remaining_s <= 0:
+                    if time.monotonic() >= deadline_s:
                         raise PodTimeout(
                             f"pod {self.url!r} did not answer GET_FEATURE 0x{report_id:02X} "
                             f"within {self.feature_timeout_s} s"
                         )
-                    self._cond.wait(remaining_s)
+                    self._wait_or_read(deadline_s)
 
     def set_feature(self, report: bytes) -> None:
         if len(report) != REPORT_SIZE:
@@ -156,8 +168,11 @@ class SerialPodTransport(PodTransport):
         if self._closing:
             return
         self._closing = True
-        # The reader wakes within one poll period; join it before closing the port under it.
-        self._reader.join(timeout=5 * _READ_POLL_S + 1.0)
+        # A caller reading the port returns within one poll period; wait for it before closing the port.
+        deadline_s = time.monotonic() + 5 * _READ_POLL_S + 1.0
+        with self._cond:
+            while self._reading and time.monotonic() < deadline_s:
+                self._cond.wait(_READ_POLL_S)
         self._port.close()
         self._mark_gone("closed")
 

@@ -167,7 +167,21 @@ def run_service(
     notifier: SystemdNotifier | None = None,
     state: ServiceState | None = None,
 ) -> dict:
-    """The appliance until `stop` is set or `config.seconds` pass (see the module docstring); the counters."""
+    """The appliance until `stop` is set or `config.seconds` pass (see the module docstring); the counters.
+    Everything it starts runs on the CPUs the tick loop leaves (edge.runner.TickCpu, `config.tick_cpu`)."""
+    from edge.runner import TickCpu
+
+    with TickCpu(config.tick_cpu) as cpus:
+        return _run_service(config, stop, notifier, state, cpus)
+
+
+def _run_service(
+    config: ServiceConfig,
+    stop: threading.Event,
+    notifier: SystemdNotifier | None,
+    state: ServiceState | None,
+    cpus,
+) -> dict:
     from edge import __version__
     from edge.body.shape import BodyShape
     from edge.calibration import CalibrationError
@@ -287,6 +301,7 @@ def run_service(
             t_status_s = 0.0
             frames_then, t_then = 0, time.monotonic()
             panels["service"]["state"] = "capturing"
+            cpus.pin_tick_thread()
             for tick in tick_loop(manager, mailbox, tick_times(), settings, counters=counters):
                 watchdog.beat()
                 if pipeline is None:
