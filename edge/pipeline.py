@@ -17,6 +17,7 @@ time, or its keypoints) to its pose handed to the sinks; `latency_ms` of each Po
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections import deque
@@ -31,7 +32,7 @@ from edge.body.shape import BodyShape
 from edge.body.skeleton import IMU_SITE_ORDER
 from edge.calibration.imu import apply_imu_calibration
 from edge.calibration.store import Calibration
-from edge.fusion.encoding import FrameInputs
+from edge.fusion.encoding import N_KEYPOINT_INPUTS, FrameInputs, encode_keypoints
 from edge.fusion.step import FusionPipeline
 from edge.output.pose import PoseFlags, PoseFrame
 from edge.perception.stage import LiftedKeypoints
@@ -40,6 +41,10 @@ from edge.pods.protocol import BodyLocation
 
 SITE_LOCATIONS: tuple[BodyLocation, ...] = tuple(BodyLocation[name.upper()] for name in IMU_SITE_ORDER)
 TRUNK_CONF_SEEN = 0.05  # mean trunk confidence below this: the camera does not see the subject
+# A tick without the subject's keypoints: all zero (encoding.encode_keypoints' "not seen").
+_UNSEEN_INPUTS = encode_keypoints(
+    np.zeros((N_KEYPOINTS, 3)), np.zeros((N_KEYPOINTS, 3)), np.zeros(N_KEYPOINTS)
+)
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,9 @@ class PipelineCounters:
 class KeypointMailbox:
     """Hand-over from the camera thread: the last `keep_s` of lifted frames, so a tick processed late still
     finds the frame that belongs to it. Frames are never queued without bound: the oldest fall out, and
-    one that falls out before any tick looked at it is counted as dropped."""
+    one that falls out before any tick looked at it is counted as dropped. `put` also encodes the frame for
+    the network (LiftedKeypoints.network_inputs) on the camera's thread: most of the network's input is a
+    camera frame's, and so the tick, which waits for the pods, does not encode it after its last sample."""
 
     def __init__(self, keep_s: float = 1.0, max_rate_hz: float = 120.0) -> None:
         self._lock = threading.Lock()
@@ -87,10 +94,14 @@ class KeypointMailbox:
         self.dropped_unused = 0
 
     def put(self, keypoints: LiftedKeypoints, arrived_s: float | None = None) -> None:
+        arrived_s = time.monotonic() if arrived_s is None else arrived_s
+        if keypoints.network_inputs is None and keypoints.seen:
+            encoded = encode_keypoints(keypoints.p_c_m, keypoints.p_r_m, keypoints.conf)
+            keypoints = dataclasses.replace(keypoints, network_inputs=encoded)
         with self._lock:
             if len(self._frames) == self._frames.maxlen and not self._frames[0][2][0]:
                 self.dropped_unused += 1
-            self._frames.append((keypoints, time.monotonic() if arrived_s is None else arrived_s, [False]))
+            self._frames.append((keypoints, arrived_s, [False]))
             self.received += 1
 
     def for_tick(
@@ -168,6 +179,8 @@ class Pipeline:
             np.zeros((n, N_KEYPOINTS)),
         )
         ready = np.zeros(n, dtype=bool)
+        # The keypoints' network inputs where every fresh frame has them encoded already (the live tick)
+        kp_inputs: np.ndarray | None = np.broadcast_to(_UNSEEN_INPUTS, (n, N_KEYPOINT_INPUTS)).copy()
         inputs_arrived: list[list[float]] = [[] for _ in range(n)]
         for i, t_tick_s in enumerate(ticks_s):
             self.counters.ticks += 1
@@ -178,6 +191,10 @@ class Pipeline:
             kp = keypoints[i]
             if self.fresh(t_tick_s, kp) and kp.seen:  # type: ignore[union-attr]
                 p_c[i], p_r[i], conf[i] = kp.p_c_m, kp.p_r_m, kp.conf  # type: ignore[union-attr]
+                if kp_inputs is not None and kp.network_inputs is not None:  # type: ignore[union-attr]
+                    kp_inputs[i] = kp.network_inputs  # type: ignore[union-attr]
+                else:
+                    kp_inputs = None  # some are not: encode them all, vectorised
                 if arrived_kp[i] is not None:
                     inputs_arrived[i].append(arrived_kp[i])  # type: ignore[arg-type]
             if pods_arrived_s is not None:
@@ -199,6 +216,7 @@ class Pipeline:
             p_r_m=p_r[idx],
             conf=conf[idx],
             bone_lengths_m=cal.bone_lengths_m,
+            keypoint_inputs=None if kp_inputs is None else kp_inputs[idx],
         )
         out, root_cam_m, root_vel_cam_mps = self.fusion.run(frames, 1.0 / self.settings.tick_hz)
         rot_cw = np.asarray(cal.rot_camera_from_world)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import time
 
@@ -12,6 +13,7 @@ from edge.body.rotations import matrix_to_quat
 from edge.body.sensor_sites import ROT_ZUP_FROM_YUP
 from edge.body.shape import MEAN_BODY
 from edge.calibration.store import Calibration
+from edge.fusion.encoding import encode_keypoints
 from edge.fusion.inference import FusionModel
 from edge.fusion.step import FusionPipeline
 from edge.output.pose import PoseFlags
@@ -143,3 +145,34 @@ def test_step_many_gives_the_poses_of_step_in_turn(model: FusionModel) -> None:
         np.testing.assert_allclose(a.root_pos_m, b.root_pos_m, atol=1e-9)
         np.testing.assert_allclose(a.root_vel_mps, b.root_vel_mps, atol=1e-9)
     assert one.counters == many.counters
+
+
+def test_keypoints_encoded_on_arrival_give_the_same_poses(model: FusionModel) -> None:
+    """The mailbox encodes each frame for the network as it arrives (the camera's thread): a tick that uses
+    those inputs gives the poses of one that encodes the keypoints itself."""
+    t0 = 70.0
+    tick_times = [t0 + k / 60 for k in range(20)]
+    # every 5th frame stale: the mailbox gives that tick the frame before (fresh enough)
+    kps = [keypoints(t if k % 5 else t - 0.2) for k, t in enumerate(tick_times)]
+    kps[0] = keypoints(t0)
+    box = KeypointMailbox()
+    twin = FusionModel.load(model.onnx_path)  # its own recurrent state: the two pipelines step in turn
+    raw = Pipeline(calibration(), FusionPipeline(model, MEAN_BODY), PipelineSettings())
+    pre = Pipeline(calibration(), FusionPipeline(twin, MEAN_BODY), PipelineSettings())
+    raw.fusion.reset()
+    pre.fusion.reset()
+    for t, kp in zip(tick_times, kps, strict=True):
+        box.put(kp, arrived_s=t)
+        boxed, _ = box.for_tick(t, pre.settings)
+        assert boxed is None or boxed.network_inputs is not None
+        plain = None
+        if boxed is not None:
+            plain = dataclasses.replace(boxed, network_inputs=None)
+            np.testing.assert_array_equal(
+                boxed.network_inputs, encode_keypoints(plain.p_c_m, plain.p_r_m, plain.conf)
+            )
+        a, b = raw.step(t, ticks(t, t), plain), pre.step(t, ticks(t, t), boxed)
+        assert a.flags == b.flags
+        np.testing.assert_array_equal(a.rot_local, b.rot_local)
+        np.testing.assert_array_equal(a.root_pos_m, b.root_pos_m)
+    assert raw.counters == pre.counters and raw.counters.camera_ticks == 20

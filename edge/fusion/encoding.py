@@ -91,6 +91,9 @@ X_SLICES, N_INPUT = _build_slices(
         ("shape", N_BONES),
     ]
 )
+# The trunk and kp blocks, adjacent in x: everything a camera frame alone gives (encode_keypoints).
+KEYPOINT_SLICE = slice(X_SLICES["trunk"].start, X_SLICES["kp"].stop)
+N_KEYPOINT_INPUTS = KEYPOINT_SLICE.stop - KEYPOINT_SLICE.start
 Y_SLICES, N_OUTPUT = _build_slices(
     [("rot6d", (N_JOINTS - 1) * 6), ("root_pos", 3), ("root_vel", 3), ("contact_logit", 2)]
 )
@@ -105,6 +108,8 @@ class FrameInputs:
     rot_camera_from_world (..., 3, 3): the camera alignment (p_cam = R p_world + t).
     p_c_m (..., 17, 3): lifted COCO-17 keypoints, camera frame; p_r_m (..., 17, 3): root-relative ones.
     conf (..., 17): keypoint confidence, 0 = not seen. bone_lengths_m (..., 23): the body shape.
+    keypoint_inputs (..., N_KEYPOINT_INPUTS), optional: `encode_keypoints` of p_c_m, p_r_m and conf,
+    already computed (the live pipeline encodes a camera frame on the camera's thread, as it arrives).
     """
 
     imu_rot_world_from_bone: np.ndarray
@@ -114,6 +119,7 @@ class FrameInputs:
     p_r_m: np.ndarray
     conf: np.ndarray
     bone_lengths_m: np.ndarray
+    keypoint_inputs: np.ndarray | None = None
 
     def leading_shape(self) -> tuple[int, ...]:
         """The leading dims, checked against every field's trailing shape."""
@@ -127,6 +133,8 @@ class FrameInputs:
             "conf": (N_KP,),
             "bone_lengths_m": (N_BONES,),
         }
+        if self.keypoint_inputs is not None:
+            expected["keypoint_inputs"] = (N_KEYPOINT_INPUTS,)
         for name, tail in expected.items():
             shape = np.shape(getattr(self, name))
             # Broadcastable leading dims are fine (e.g. one camera pose or one shape for a whole sequence).
@@ -189,18 +197,32 @@ def _with_lead(value: np.ndarray, lead: tuple[int, ...], tail: tuple[int, ...]) 
     return arr if arr.shape == lead + tail else np.broadcast_to(arr, lead + tail)
 
 
-def encode(inputs: FrameInputs, use_shape: bool = True) -> np.ndarray:
-    """FrameInputs with leading dims (...) -> x (..., N_INPUT) float32 (blocks in the module docstring).
+def encode_keypoints(p_c_m: np.ndarray, p_r_m: np.ndarray, conf: np.ndarray) -> np.ndarray:
+    """The trunk and kp blocks of x (..., N_KEYPOINT_INPUTS) from one camera frame's p_C (..., 17, 3),
+    p_R (..., 17, 3) and confidences (..., 17): per keypoint [PE (24), 0 if unseen] + [conf]."""
+    p_c, p_r, conf = (
+        np.asarray(p_c_m, np.float64),
+        np.asarray(p_r_m, np.float64),
+        np.asarray(conf, np.float64),
+    )
+    lead = np.broadcast_shapes(p_c.shape[:-2], p_r.shape[:-2], conf.shape[:-1])
+    p_c, p_r = np.broadcast_to(p_c, lead + (N_KP, 3)), np.broadcast_to(p_r, lead + (N_KP, 3))
+    conf = np.broadcast_to(conf, lead + (N_KP,))
+    u_c = (p_c[..., _TRUNK, :] - P_C_LO_M) / (P_C_HI_M - P_C_LO_M)  # (..., 9, 3)
+    u_r = normalise_root_relative(p_r, conf)  # (..., 17, 3)
+    # One sin/cos call for all 26 keypoints; a keypoint with confidence 0 has PE 0.
+    pe = positional_encoding(np.concatenate([u_c, u_r], -2))  # (..., 26, 3, 8)
+    kp_conf = np.concatenate([conf[..., _TRUNK], conf], -1)  # (..., 26)
+    pe = np.where((kp_conf > 0)[..., None, None], pe, 0.0).reshape(lead + (N_TRUNK + N_KP, 3 * PE_VALUES))
+    return np.concatenate([pe, kp_conf[..., None]], -1).reshape(lead + (-1,))  # (..., 26 * 25)
 
-    Every PE of a frame (the accelerations, the trunk's p_C and the keypoints' p_R: 96 scalars) is one
-    sin/cos call; a keypoint block is then [PE (24) per keypoint (0 if unseen)] + [conf] per keypoint."""
+
+def encode(inputs: FrameInputs, use_shape: bool = True) -> np.ndarray:
+    """FrameInputs with leading dims (...) -> x (..., N_INPUT) float32 (blocks in the module docstring)."""
     lead = inputs.leading_shape()
     rot = _with_lead(inputs.imu_rot_world_from_bone, lead, (N_IMU, 3, 3))
     acc = _with_lead(inputs.imu_acc_world_mps2, lead, (N_IMU, 3))
     rot_cw = _with_lead(inputs.rot_camera_from_world, lead, (3, 3))
-    p_c = _with_lead(inputs.p_c_m, lead, (N_KP, 3))
-    p_r = _with_lead(inputs.p_r_m, lead, (N_KP, 3))
-    conf = _with_lead(inputs.conf, lead, (N_KP,))
 
     rot_root = rot[..., 0, :, :]  # (..., 3, 3) world_from_root
     rot_root_t = np.swapaxes(rot_root, -1, -2)
@@ -210,34 +232,22 @@ def encode(inputs: FrameInputs, use_shape: bool = True) -> np.ndarray:
     acc_rel = acc - acc[..., :1, :]
     acc_rel[..., 0, :] = acc[..., 0, :]  # (..., 6, 3): the pelvis's own, the others relative to it
     acc_root = (rot_root_t[..., None, :, :] @ acc_rel[..., None])[..., 0] / ACC_SCALE_MPS2  # about [-1, 1]
+    imu_acc = positional_encoding(0.5 * (acc_root + 1.0)).reshape(lead + (-1,))  # (..., 144)
 
-    u_acc = 0.5 * (acc_root + 1.0)  # (..., 6, 3)
-    u_c = (p_c[..., _TRUNK, :] - P_C_LO_M) / (P_C_HI_M - P_C_LO_M)  # (..., 9, 3)
-    u_r = normalise_root_relative(p_r, conf)  # (..., 17, 3)
-    pe = positional_encoding(np.concatenate([u_acc, u_c, u_r], -2))  # (..., 32, 3, 8)
-    seen = np.concatenate([np.ones(lead + (N_IMU,), bool), conf[..., _TRUNK] > 0, conf > 0], -1)
-    pe = np.where(seen[..., None, None], pe, 0.0).reshape(lead + (N_IMU + N_TRUNK + N_KP, 3 * PE_VALUES))
-    trunk_conf, kp_conf = conf[..., _TRUNK, None], conf[..., None]
-    trunk_block = np.concatenate([pe[..., N_IMU : N_IMU + N_TRUNK, :], trunk_conf], -1)  # (..., 9, 25)
-    kp_block = np.concatenate([pe[..., N_IMU + N_TRUNK :, :], kp_conf], -1)  # (..., 17, 25)
-
+    if inputs.keypoint_inputs is not None:
+        keypoints = _with_lead(inputs.keypoint_inputs, lead, (N_KEYPOINT_INPUTS,))
+    else:
+        keypoints = encode_keypoints(
+            _with_lead(inputs.p_c_m, lead, (N_KP, 3)),
+            _with_lead(inputs.p_r_m, lead, (N_KP, 3)),
+            _with_lead(inputs.conf, lead, (N_KP,)),
+        )  # (..., 650)
     if use_shape:
         bones = _with_lead(inputs.bone_lengths_m, lead, (N_BONES,))
         shape = (bones - _MEAN_BONES_M) / SHAPE_SCALE_M  # (..., 23)
     else:
         shape = np.zeros(lead + (N_BONES,))
-    x = np.concatenate(
-        [
-            imu_rot,
-            imu_root_cam,
-            pe[..., :N_IMU, :].reshape(lead + (-1,)),  # imu_acc (..., 144)
-            trunk_block.reshape(lead + (-1,)),
-            kp_block.reshape(lead + (-1,)),
-            shape,
-        ],
-        axis=-1,
-        dtype=np.float32,
-    )
+    x = np.concatenate([imu_rot, imu_root_cam, imu_acc, keypoints, shape], axis=-1, dtype=np.float32)
     assert x.shape[-1] == N_INPUT
     return x
 
