@@ -38,6 +38,7 @@ from edge.output.pose import PoseFlags, PoseFrame
 from edge.perception.stage import LiftedKeypoints
 from edge.pods.manager import TickSample
 from edge.pods.protocol import BodyLocation
+from edge.priority import TICK_PRIORITY
 
 SITE_LOCATIONS: tuple[BodyLocation, ...] = tuple(BodyLocation[name.upper()] for name in IMU_SITE_ORDER)
 TRUNK_CONF_SEEN = 0.05  # mean trunk confidence below this: the camera does not see the subject
@@ -169,7 +170,27 @@ class Pipeline:
         keypoints_arrived_s: Sequence[float | None] | None = None,
     ) -> list[PoseFrame | None]:
         """Consecutive ticks at once (`sipose replay`): the same poses as `step` on each in turn, with the
-        per-frame maths vectorised over the ticks (FusionPipeline.run)."""
+        per-frame maths vectorised over the ticks (FusionPipeline.run). The poses are made inside the tick's
+        critical section (edge.priority), then handed to the sinks."""
+        with TICK_PRIORITY.critical():
+            poses = self._poses(ticks_s, pods, keypoints, keypoints_arrived_s)
+        for pose in poses:
+            if pose is None:
+                continue
+            for sink in self.sinks:
+                try:
+                    sink.send(pose)
+                except Exception:  # noqa: BLE001 - a broken sink must not stop capture; counted
+                    self.counters.sink_errors += 1
+        return poses
+
+    def _poses(
+        self,
+        ticks_s: Sequence[float],
+        pods: Sequence[dict[BodyLocation, TickSample]],
+        keypoints: Sequence[LiftedKeypoints | None],
+        keypoints_arrived_s: Sequence[float | None] | None,
+    ) -> list[PoseFrame | None]:
         n = len(ticks_s)
         arrived_kp = list(keypoints_arrived_s) if keypoints_arrived_s is not None else [None] * n
         quat, acc = np.empty((n, *self._last_quat.shape)), np.empty((n, *self._last_acc.shape))
@@ -242,11 +263,6 @@ class Pipeline:
             )
             self._seq += 1
             self.counters.poses += 1
-            for sink in self.sinks:
-                try:
-                    sink.send(pose)
-                except Exception:  # noqa: BLE001 - a broken sink must not stop capture; counted
-                    self.counters.sink_errors += 1
             poses[i] = pose
         return poses
 

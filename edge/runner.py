@@ -36,6 +36,7 @@ from edge.perception.stage import LiftedKeypoints
 from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings
 from edge.pods.manager import PodManager, TickSample
 from edge.pods.protocol import BodyLocation
+from edge.priority import TICK_PRIORITY
 
 # The longest a tick waits for the pod samples after it (5 ms at 200 Hz plus link jitter); a pod that is
 # later than this (or gone) is resampled from what it has, or held (edge.pipeline).
@@ -122,8 +123,9 @@ def tick_loop(
             counters.skipped += 1
             continue
         manager.wait_for_samples_after(t_s, deadline_s=t_s + lag_s)  # early when all pods are in
-        pods = manager.tick(t_s)
-        keypoints, arrived_s = mailbox.for_tick(t_s, settings)
+        with TICK_PRIORITY.critical():  # the I/O threads wait (edge.priority); Pipeline.step goes on
+            pods = manager.tick(t_s)
+            keypoints, arrived_s = mailbox.for_tick(t_s, settings)
         counters.ticks += 1
         yield Tick(index, t_s, pods, keypoints, arrived_s)
 

@@ -34,6 +34,7 @@ from edge.pods.locations import PodLocations
 from edge.pods.protocol import BodyLocation, InfoReport, SampleReport, decode_report
 from edge.pods.resample import DEFAULT_MAX_GAP_S, PodSeries, Resampled, interpolate, resample
 from edge.pods.transport import PodTransport, enumerate_pods, open_pod
+from edge.priority import TICK_PRIORITY
 
 log = logging.getLogger(__name__)
 
@@ -620,6 +621,7 @@ class PodManager:
             if data is None:
                 continue
             t_receive_s = time.monotonic()
+            TICK_PRIORITY.wait()  # stamped; processed once a running tick is out (edge.priority)
             with state.lock:
                 state.counts.received += 1
                 try:

@@ -26,6 +26,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from edge.priority import TICK_PRIORITY
 from edge.recording.writer import (
     STATE_CLOSED,
     STATE_ERROR,
@@ -199,6 +200,7 @@ class RecorderProcess(RecordingSink):
         while True:
             self._wake.wait(self.batch_interval_s)
             self._wake.clear()
+            TICK_PRIORITY.wait()  # not while a tick runs (edge.priority)
             with self._lock:
                 batch, self._batch = self._batch, []
                 self._pending = len(batch)

@@ -43,6 +43,7 @@ import numpy as np
 import orjson
 from mcap.writer import CompressionType, Writer
 
+from edge.priority import TICK_PRIORITY
 from edge.recording import RecordingError
 
 MESSAGE_ENCODING = "json"
@@ -459,6 +460,7 @@ class Recorder(RecordingSink):
     def _drain(self) -> None:
         while True:
             item = self._queue.get()
+            TICK_PRIORITY.wait()  # not while a tick runs (edge.priority)
             try:
                 if item is None:
                     return
