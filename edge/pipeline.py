@@ -128,6 +128,7 @@ class Pipeline:
     counters: PipelineCounters = field(default_factory=PipelineCounters)
     _last_quat: np.ndarray = field(default_factory=lambda: np.full((len(SITE_LOCATIONS), 4), np.nan))
     _last_acc: np.ndarray = field(default_factory=lambda: np.zeros((len(SITE_LOCATIONS), 3)))
+    _ready: bool = False  # every site has had a valid sample
     _seq: int = 0
 
     @property
@@ -137,17 +138,23 @@ class Pipeline:
     def _pods(self, pods: dict[BodyLocation, TickSample]) -> tuple[bool, float | None]:
         """Update the per-site samples from a tick; (every site has a value, last arrival time)."""
         arrived: list[float] = []
+        rows: list[int] = []
+        quats, accs = [], []
         for i, location in enumerate(SITE_LOCATIONS):
             tick = pods.get(location)
-            if tick is not None and bool(tick.resampled.valid[0]):
-                self._last_quat[i] = tick.resampled.quat_world_from_sensor[0]
-                self._last_acc[i] = tick.resampled.acc_world_mps2[0]
+            if tick is not None and tick.resampled.valid[0]:
+                rows.append(i)
+                quats.append(tick.resampled.quat_world_from_sensor)
+                accs.append(tick.resampled.acc_world_mps2)
                 if tick.arrived_s is not None:
                     arrived.append(tick.arrived_s)
-            else:
-                self.counters.imu_held += 1
-        ready = bool(np.all(np.isfinite(self._last_quat)))
-        return ready, (max(arrived) if arrived else None)
+        self.counters.imu_held += len(SITE_LOCATIONS) - len(rows)
+        if rows:  # one copy for all sites (each value (1, 4) / (1, 3): the tick's one time)
+            self._last_quat[rows] = np.concatenate(quats)
+            self._last_acc[rows] = np.concatenate(accs)
+        if not self._ready:
+            self._ready = bool(np.all(np.isfinite(self._last_quat)))
+        return self._ready, (max(arrived) if arrived else None)
 
     def fresh(self, t_tick_s: float, keypoints: LiftedKeypoints | None) -> bool:
         return is_fresh(t_tick_s, keypoints, self.settings)

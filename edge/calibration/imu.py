@@ -218,7 +218,7 @@ def apply_imu_calibration(
     rot_mi = np.asarray(rot_model_from_imu, dtype=np.float64)
     rot_model_from_sensor = rot_mi @ quat_to_matrix(quat_imu_from_sensor)  # (..., 6, 3, 3)
     rot_mb = imu_rot_world_from_bone(rot_model_from_sensor, np.swapaxes(rot_sensor_from_bone, -1, -2))
-    acc_m = np.einsum("sij,...sj->...si", rot_mi, np.asarray(acc_imu_mps2, dtype=np.float64))
+    acc_m = (rot_mi @ np.asarray(acc_imu_mps2, dtype=np.float64)[..., None])[..., 0]  # (..., 6, 3)
     return rot_mb, acc_m
 
 
