@@ -60,3 +60,27 @@ def test_pod_samples_wait_out_a_tick_and_the_first_keeps_its_arrival_time() -> N
     assert 1 <= stamped_inside.size <= 2
     assert history.t_receive_s[-1] > t_end  # the stream goes on after the section
     assert stats.missing_samples == 0
+
+
+def test_after_a_stall_the_tick_loop_resumes_on_a_live_tick() -> None:
+    """A consumer that spends 300 ms on one tick (the calibration's fit): the ticks that fell due meanwhile
+    are dropped and counted, and the next one handed out is live (its deadline not passed), not a backlog."""
+    from edge.pipeline import KeypointMailbox, PipelineSettings
+    from edge.runner import DEFAULT_LAG_S, TickLoopCounters, tick_loop
+
+    with SimPod("5350000000000078", BodyLocation.PELVIS, port=0).start() as sim:
+        with PodManager(ManagerSettings(urls=(sim.url,), scan_usb=False)) as manager:
+            assert manager.wait_for_pods(1, timeout_s=5.0)
+            t0 = time.monotonic() + 0.3
+            counters = TickLoopCounters()
+            times = [t0 + k / 60 for k in range(60)]
+            handed: list[tuple[int, float]] = []
+            for tick in tick_loop(manager, KeypointMailbox(), times, PipelineSettings(), counters=counters):
+                handed.append((tick.index, time.monotonic()))
+                if tick.index == 5:
+                    time.sleep(0.3)  # 18 ticks' time
+    indices = [i for i, _ in handed]
+    after = indices[indices.index(5) + 1]
+    assert after >= 5 + 17 and counters.skipped == after - 6
+    assert all(t_handed <= times[i] + DEFAULT_LAG_S + 0.005 for i, t_handed in handed)  # live, not backlog
+    assert counters.ticks + counters.skipped == 60
