@@ -12,7 +12,9 @@ Config (JSON; every key optional, defaults below):
      "udp": "127.0.0.1:9763",              pose stream (edge/output/FORMAT.md); null = off
      "vmc": null,                          VMC/OSC address, e.g. "127.0.0.1:39539"; null = off
      "model": "sipose_fusion",             fusion model name (edge.paths.model_dir())
-     "seconds": null}                      stop after this long (null: until SIGINT/SIGTERM)
+     "seconds": null,                      stop after this long (null: until SIGINT/SIGTERM)
+     "tick_cpu": "auto"}                   the capture loop's own CPU, everything else on the others
+                                           (edge.runner.TickCpu): "auto" = the last one, a number, null = off
 
 Flow: wait for the six located pods; the pods lie flat for `reference_s`; strap them on and hold a T-pose
 in view of the camera; the T-pose detector calibrates (edge.runner); then every tick runs the pipeline
