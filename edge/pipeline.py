@@ -32,7 +32,7 @@ from edge.body.shape import BodyShape
 from edge.body.skeleton import IMU_SITE_ORDER
 from edge.calibration.imu import apply_imu_calibration
 from edge.calibration.store import Calibration
-from edge.fusion.encoding import N_KEYPOINT_INPUTS, FrameInputs, encode_keypoints
+from edge.fusion.encoding import FrameInputs, encode_keypoints
 from edge.fusion.step import FusionPipeline
 from edge.output.pose import PoseFlags, PoseFrame
 from edge.perception.stage import LiftedKeypoints
@@ -208,7 +208,7 @@ class Pipeline:
         )
         ready = np.zeros(n, dtype=bool)
         # The keypoints' network inputs where every fresh frame has them encoded already (the live tick)
-        kp_inputs: np.ndarray | None = np.broadcast_to(_UNSEEN_INPUTS, (n, N_KEYPOINT_INPUTS)).copy()
+        kp_inputs: np.ndarray | None = _UNSEEN_INPUTS[None].repeat(n, axis=0)  # (n, N_KEYPOINT_INPUTS)
         inputs_arrived: list[list[float]] = [[] for _ in range(n)]
         for i, t_tick_s in enumerate(ticks_s):
             self.counters.ticks += 1
