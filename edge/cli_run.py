@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from edge.errors import SiposeError
+from edge.priority import TICK_PRIORITY
 
 TICK_HZ = 60.0
 N_PODS = 6
@@ -125,7 +126,6 @@ class CameraThread:
     def _run(self) -> None:
         from edge.camera.source import StereoKeypoints
         from edge.perception.detector import detect_stereo
-        from edge.perception.stage import lift_detections
 
         if self._records is not None:  # recorded keypoints, re-stamped onto this session's clock
             t0_rec = self._records[0].t_host_s
@@ -135,7 +135,7 @@ class CameraThread:
                 if self._stop.wait(max(0.0, t_s - time.monotonic())):
                     return
                 detections = StereoKeypoints(t_s, r.xy_l_px, r.conf_l, r.xy_r_px, r.conf_r)
-                self._hand_over(detections, lift_detections(detections, self.calibration))
+                self._hand_over(detections)
             return
         while not self._stop.is_set():
             frame = self._source.read(timeout_s=0.5)  # type: ignore[union-attr]
@@ -149,12 +149,19 @@ class CameraThread:
                 self.errors += 1
                 continue
             detections = StereoKeypoints(frame.t_host_s, left.xy_px, left.conf, right.xy_px, right.conf)
-            self._hand_over(detections, lift_detections(detections, self.calibration))
+            self._hand_over(detections)
 
-    def _hand_over(self, detections, lifted) -> None:
+    def _hand_over(self, detections) -> None:
+        """Lift a frame's detections and hand them to the mailbox, stamped with when they came in: the
+        lift waits while a tick runs (edge.priority; a frame coming during a tick is not its input)."""
+        from edge.perception.stage import lift_detections
+
+        arrived_s = time.monotonic()
+        TICK_PRIORITY.wait()
+        lifted = lift_detections(detections, self.calibration)
         if self.recorder is not None:
             self.recorder.write_keypoints(detections, lifted)
-        self.mailbox.put(lifted)
+        self.mailbox.put(lifted, arrived_s=arrived_s)
         self.frames += 1
 
 

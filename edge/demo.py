@@ -36,6 +36,7 @@ from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pip
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
+from edge.priority import TICK_PRIORITY
 from edge.recording.process import RecorderProcess
 from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickCpu, TickLoopCounters, tick_loop
 from edge.synth.imu import write_raw_csv
@@ -94,10 +95,13 @@ class SimCamera:
             detections = StereoKeypoints(
                 t_capture_s, obs.p2d_l_px[k], obs.conf_l[k], obs.p2d_r_px[k], obs.conf_r[k]
             )
+            # Stamped as they come in; lifted once a running tick is out (edge.priority), as `sipose run`
+            arrived_s = time.monotonic()
+            TICK_PRIORITY.wait()
             lifted = lift_detections(detections, self.calibration)
             if self.recorder is not None:
                 self.recorder.write_keypoints(detections, lifted)
-            self.mailbox.put(lifted)
+            self.mailbox.put(lifted, arrived_s=arrived_s)
 
 
 def run_demo(

@@ -10,9 +10,11 @@ So the priority is cooperative: the tick thread marks its critical section (`cri
 threads call `wait()` before each piece of work: inside a critical section they sleep until it ends,
 without the lock. A pod reader waits after it has read and stamped a report, so that report keeps its true
 arrival time; a second report of the same pod within one section (a section is 2-5 ms, a pod reports every
-5 ms) is stamped when read, after the section. The camera thread is not held: its keypoints are an input
-of the tick. `max_wait_s` bounds the wait, so a tick that never ends cannot stop capture. One per process,
-`TICK_PRIORITY`, as there is one interpreter lock per process.
+5 ms) is stamped when read, after the section. The camera thread stamps a frame's detections as they come
+and lifts them after the section: the tick has taken its keypoints from the mailbox when its section
+begins, so a frame coming during it is not its input anyway. `max_wait_s` bounds the wait, so a tick that
+never ends cannot stop capture. One per process, `TICK_PRIORITY`, as there is one interpreter lock per
+process.
 """
 
 from __future__ import annotations
