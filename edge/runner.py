@@ -110,16 +110,17 @@ def tick_loop(
     tick_times_s: Iterable[float],
     settings: PipelineSettings,
     lag_s: float = DEFAULT_LAG_S,
-    max_behind_s: float = 0.0,
+    max_behind_s: float | None = None,
     counters: TickLoopCounters | None = None,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
     `max_behind_s` overdue (the consumer spent that long, e.g. on the calibration) is skipped and counted:
-    a live system drops ticks rather than falling behind. By default a tick already past its deadline
-    (t + lag_s) when the loop comes to it is dropped: in steady state the loop is at the next tick long
-    before (a tick is due ~5 ms after its time and takes a few ms), so only a stall drops ticks, and after
-    one (the calibration's fit: a few hundred ms) the pipeline starts on a live tick instead of working
-    through the backlog with inputs tens of ms old."""
+    a live system drops ticks rather than falling behind. By default a tick more than half a tick period
+    past its deadline (t + lag_s) when the loop comes to it is dropped: in steady state the loop is at the
+    next tick long before (a tick is due ~5 ms after its time and takes a few ms), so only a stall drops
+    ticks, and after one (the calibration's fit: a few hundred ms) the pipeline starts on a tick whose
+    inputs are fresh instead of working through the backlog with inputs tens of ms old."""
+    max_behind_s = 0.5 / settings.tick_hz if max_behind_s is None else max_behind_s
     counters = counters if counters is not None else TickLoopCounters()
     for index, t_s in enumerate(tick_times_s):
         late_s = time.monotonic() - (t_s + lag_s)

@@ -37,7 +37,9 @@ def test_demo_runs_and_reports_honest_figures(tmp_path: Path) -> None:
     assert summary["calibration"]["bone_length_error_mm_mean"] < 30.0
     # The 2 s camera dropout mid-clip was carried (frames flagged, the pipeline kept producing poses).
     assert summary["camera_dropout_frames_carried"] >= 0.6 * 120
-    assert summary["pipeline"]["camera_missing_ticks"] >= summary["camera_dropout_frames_carried"]
+    # (less a tick or two at the dropout's start: a tick that runs before its own camera frame is in uses
+    # the one before, still fresh)
+    assert summary["pipeline"]["camera_missing_ticks"] >= summary["camera_dropout_frames_carried"] - 2
     acc = summary["accuracy"]
     assert acc["jpe_mm"] < 150.0 and acc["sip_deg"] < 40.0
     assert acc["te_cm_camera"] < 40.0 and acc["te_cm_dropout"] < 80.0

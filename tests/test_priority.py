@@ -82,5 +82,6 @@ def test_after_a_stall_the_tick_loop_resumes_on_a_live_tick() -> None:
     indices = [i for i, _ in handed]
     after = indices[indices.index(5) + 1]
     assert after >= 5 + 17 and counters.skipped == after - 6
-    assert all(t_handed <= times[i] + DEFAULT_LAG_S + 0.005 for i, t_handed in handed)  # live, not backlog
+    late_ok_s = DEFAULT_LAG_S + 0.5 / 60 + 0.005  # the deadline, half a tick, a margin: not a backlog
+    assert all(t_handed <= times[i] + late_ok_s for i, t_handed in handed)
     assert counters.ticks + counters.skipped == 60
