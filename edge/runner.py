@@ -110,29 +110,31 @@ def tick_loop(
     tick_times_s: Iterable[float],
     settings: PipelineSettings,
     lag_s: float = DEFAULT_LAG_S,
-    max_behind_s: float | None = None,
+    max_behind_s: float = 0.05,
     counters: TickLoopCounters | None = None,
+    stall_s: float = 0.1,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
-    `max_behind_s` overdue (the consumer spent that long, e.g. on the calibration) is skipped and counted:
-    a live system drops ticks rather than falling behind. By default a tick more than half a tick period
-    past its deadline (t + lag_s) when the loop comes to it is dropped: in steady state the loop is at the
-    next tick long before (a tick is due ~5 ms after its time and takes a few ms), so only a stall drops
-    ticks, and after one (the calibration's fit: a few hundred ms) the pipeline starts on a tick whose
-    inputs are fresh instead of working through the backlog with inputs tens of ms old."""
-    max_behind_s = 0.5 / settings.tick_hz if max_behind_s is None else max_behind_s
+    `max_behind_s` past its deadline (t + lag_s) is skipped and counted: a live system drops ticks rather
+    than falling behind for good. After a stall (the consumer spent more than `stall_s` on one tick: the
+    calibration's fit, a few hundred ms) every tick already past its deadline is skipped, so the pipeline
+    starts on a live tick instead of working through a backlog with inputs up to `max_behind_s` old."""
     counters = counters if counters is not None else TickLoopCounters()
+    stalled = False
     for index, t_s in enumerate(tick_times_s):
         late_s = time.monotonic() - (t_s + lag_s)
-        if late_s > max_behind_s:
+        if late_s > (0.0 if stalled else max_behind_s):
             counters.skipped += 1
             continue
+        stalled = False
         manager.wait_for_samples_after(t_s, deadline_s=t_s + lag_s)  # early when all pods are in
         with TICK_PRIORITY.critical():  # the I/O threads wait (edge.priority); Pipeline.step goes on
             pods = manager.tick(t_s)
             keypoints, arrived_s = mailbox.for_tick(t_s, settings)
         counters.ticks += 1
+        handed_s = time.monotonic()
         yield Tick(index, t_s, pods, keypoints, arrived_s)
+        stalled = time.monotonic() - handed_s > stall_s
 
 
 def pod_samples(pods: dict[BodyLocation, TickSample]) -> tuple[np.ndarray, np.ndarray]:

@@ -82,6 +82,6 @@ def test_after_a_stall_the_tick_loop_resumes_on_a_live_tick() -> None:
     indices = [i for i, _ in handed]
     after = indices[indices.index(5) + 1]
     assert after >= 5 + 17 and counters.skipped == after - 6
-    late_ok_s = DEFAULT_LAG_S + 0.5 / 60 + 0.005  # the deadline, half a tick, a margin: not a backlog
-    assert all(t_handed <= times[i] + late_ok_s for i, t_handed in handed)
+    t_after = dict(handed)[after]
+    assert t_after <= times[after] + DEFAULT_LAG_S + 0.005  # live: its deadline not passed, not a backlog
     assert counters.ticks + counters.skipped == 60
