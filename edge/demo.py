@@ -38,7 +38,15 @@ from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
 from edge.priority import TICK_PRIORITY
 from edge.recording.process import RecorderProcess
-from edge.runner import DEFAULT_LAG_S, CalibrationCollector, TickCpu, TickLoopCounters, tick_loop
+from edge.runner import (
+    COLLECT_MAX_BEHIND_S,
+    DEFAULT_LAG_S,
+    LIVE_MAX_BEHIND_S,
+    CalibrationCollector,
+    TickCpu,
+    TickLoopCounters,
+    tick_loop,
+)
 from edge.synth.imu import write_raw_csv
 from edge.synth.scene import Scene, build_scene
 
@@ -199,8 +207,9 @@ def _capture(
     cpus.pin_tick_thread()
     try:
         loop = tick_loop(
-            manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips
-        )
+            manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips,
+            max_behind_s=lambda: COLLECT_MAX_BEHIND_S if pipeline is None else LIVE_MAX_BEHIND_S,
+        )  # fmt: skip
         for tick in loop:
             if pipeline is None:
                 session = collector.add(tick)

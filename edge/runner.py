@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +41,10 @@ from edge.priority import TICK_PRIORITY
 # The longest a tick waits for the pod samples after it (5 ms at 200 Hz plus link jitter); a pod that is
 # later than this (or gone) is resampled from what it has, or held (edge.pipeline).
 DEFAULT_LAG_S = 0.012
+# How late past its deadline a tick may still be processed (tick_loop): while the T-pose is collected, and
+# once poses stream (half a 60 Hz tick).
+COLLECT_MAX_BEHIND_S = 0.05
+LIVE_MAX_BEHIND_S = 0.5 / 60.0
 
 
 class TickCpuError(SiposeError):
@@ -110,20 +114,24 @@ def tick_loop(
     tick_times_s: Iterable[float],
     settings: PipelineSettings,
     lag_s: float = DEFAULT_LAG_S,
-    max_behind_s: float = 0.05,
+    max_behind_s: float | Callable[[], float] = COLLECT_MAX_BEHIND_S,
     counters: TickLoopCounters | None = None,
     stall_s: float = 0.1,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
     `max_behind_s` past its deadline (t + lag_s) is skipped and counted: a live system drops ticks rather
-    than falling behind for good. After a stall (the consumer spent more than `stall_s` on one tick: the
+    than falling behind for good. `max_behind_s` may be a function, asked at every tick: the consumer
+    tolerates late ticks while it collects the T-pose (COLLECT_MAX_BEHIND_S: every tick of the hold
+    counts) and drops them once it streams poses (LIVE_MAX_BEHIND_S: a pose 50 ms late is worth less
+    than the next one on time). After a stall (the consumer spent more than `stall_s` on one tick: the
     calibration's fit, a few hundred ms) every tick already past its deadline is skipped, so the pipeline
-    starts on a live tick instead of working through a backlog with inputs up to `max_behind_s` old."""
+    starts on a live tick instead of working through a backlog."""
     counters = counters if counters is not None else TickLoopCounters()
     stalled = False
     for index, t_s in enumerate(tick_times_s):
         late_s = time.monotonic() - (t_s + lag_s)
-        if late_s > (0.0 if stalled else max_behind_s):
+        limit_s = max_behind_s() if callable(max_behind_s) else max_behind_s
+        if late_s > (0.0 if stalled else limit_s):
             counters.skipped += 1
             continue
         stalled = False

@@ -192,7 +192,13 @@ def _run_service(
     from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
     from edge.pods.locations import PodLocations
     from edge.pods.manager import ManagerSettings, PodManager
-    from edge.runner import CalibrationCollector, TickLoopCounters, tick_loop
+    from edge.runner import (
+        COLLECT_MAX_BEHIND_S,
+        LIVE_MAX_BEHIND_S,
+        CalibrationCollector,
+        TickLoopCounters,
+        tick_loop,
+    )
 
     notifier = notifier or SystemdNotifier({})
     state = state or ServiceState()
@@ -302,7 +308,14 @@ def _run_service(
             frames_then, t_then = 0, time.monotonic()
             panels["service"]["state"] = "capturing"
             cpus.pin_tick_thread()
-            for tick in tick_loop(manager, mailbox, tick_times(), settings, counters=counters):
+
+            def max_behind_s() -> float:  # every tick of the T-pose counts; once streaming, fresh ones
+                return COLLECT_MAX_BEHIND_S if pipeline is None else LIVE_MAX_BEHIND_S
+
+            loop = tick_loop(
+                manager, mailbox, tick_times(), settings, max_behind_s=max_behind_s, counters=counters
+            )
+            for tick in loop:
                 watchdog.beat()
                 if pipeline is None:
                     session = collector.add(tick)
