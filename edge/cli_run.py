@@ -32,7 +32,6 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from edge.errors import SiposeError
-from edge.priority import TICK_PRIORITY
 
 TICK_HZ = 60.0
 N_PODS = 6
@@ -152,16 +151,9 @@ class CameraThread:
             self._hand_over(detections)
 
     def _hand_over(self, detections) -> None:
-        """Lift a frame's detections and hand them to the mailbox, stamped with when they came in: the
-        lift waits while a tick runs (edge.priority; a frame coming during a tick is not its input)."""
-        from edge.perception.stage import lift_detections
+        from edge.runner import hand_over_frame
 
-        arrived_s = time.monotonic()
-        TICK_PRIORITY.wait()
-        lifted = lift_detections(detections, self.calibration)
-        if self.recorder is not None:
-            self.recorder.write_keypoints(detections, lifted)
-        self.mailbox.put(lifted, arrived_s=arrived_s)
+        hand_over_frame(detections, self.calibration, self.mailbox, self.recorder)
         self.frames += 1
 
 

@@ -31,12 +31,10 @@ from edge.errors import SiposeError
 from edge.eval import metrics
 from edge.mocap.bvh_write import BvhWriter
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
-from edge.perception.stage import lift_detections
 from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
 from edge.pods.locations import PodLocations
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.simulator import SimPod, default_location, default_serial
-from edge.priority import TICK_PRIORITY
 from edge.recording.process import RecorderProcess
 from edge.runner import (
     COLLECT_MAX_BEHIND_S,
@@ -45,6 +43,7 @@ from edge.runner import (
     CalibrationCollector,
     TickCpu,
     TickLoopCounters,
+    hand_over_frame,
     tick_loop,
 )
 from edge.synth.imu import write_raw_csv
@@ -103,13 +102,7 @@ class SimCamera:
             detections = StereoKeypoints(
                 t_capture_s, obs.p2d_l_px[k], obs.conf_l[k], obs.p2d_r_px[k], obs.conf_r[k]
             )
-            # Stamped as they come in; lifted once a running tick is out (edge.priority), as `sipose run`
-            arrived_s = time.monotonic()
-            TICK_PRIORITY.wait()
-            lifted = lift_detections(detections, self.calibration)
-            if self.recorder is not None:
-                self.recorder.write_keypoints(detections, lifted)
-            self.mailbox.put(lifted, arrived_s=arrived_s)
+            hand_over_frame(detections, self.calibration, self.mailbox, self.recorder)
 
 
 def run_demo(

@@ -32,7 +32,7 @@ from edge.calibration.imu import PodWindow
 from edge.calibration.session import Capture, SessionResult, calibrate_capture
 from edge.calibration.tpose import TPoseDetector, TPoseState, TPoseStatus
 from edge.errors import SiposeError
-from edge.perception.stage import LiftedKeypoints
+from edge.perception.stage import LiftedKeypoints, lift_detections
 from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings
 from edge.pods.manager import PodManager, TickSample
 from edge.pods.protocol import BodyLocation
@@ -143,6 +143,20 @@ def tick_loop(
         handed_s = time.monotonic()
         yield Tick(index, t_s, pods, keypoints, arrived_s)
         stalled = time.monotonic() - handed_s > stall_s
+
+
+def hand_over_frame(detections, calibration, mailbox: KeypointMailbox, recorder=None) -> LiftedKeypoints:
+    """One camera frame's detections (edge.camera.source.StereoKeypoints) into the mailbox: the camera
+    thread's job in `sipose run` and the demo. Stamped as they come in, lifted with the StereoCalibration
+    once a running tick is out (edge.priority: a frame that comes during a tick is not its input), handed to
+    the recorder (when there is one) and to the mailbox."""
+    arrived_s = time.monotonic()
+    TICK_PRIORITY.wait()
+    lifted = lift_detections(detections, calibration)
+    if recorder is not None:
+        recorder.write_keypoints(detections, lifted)
+    mailbox.put(lifted, arrived_s=arrived_s)
+    return lifted
 
 
 def pod_samples(pods: dict[BodyLocation, TickSample]) -> tuple[np.ndarray, np.ndarray]:
