@@ -6,8 +6,9 @@
   the mailbox a second of frames; its latency shows it.
 - `TickCpu`: the tick loop on a CPU of its own. Everything the run starts (pod readers, the camera thread,
   the recorder process, the simulators) runs on the other CPUs, and the tick thread alone on the last one:
-  sharing a core with them, the step's own CPU time measured 1.8x longer (caches, context switches), and
-  the latency's p99 doubled.
+  on this 2-core machine the demo's latency p99 was 6-8 ms with the tick thread sharing both CPUs and
+  3.3-6.2 ms pinned (back-to-back runs of the same code).
+- `hand_over_frame`: the camera thread's job, one frame's detections into the KeypointMailbox.
 - `CalibrationCollector`: the appliance needs no screen. From switch-on it keeps every tick's pod samples
   (in the pods' own worlds) and lifted keypoints; the T-pose detector watches the keypoints, and when it
   says ready, the calibration session (edge.calibration.session) runs on what was collected: the heading
