@@ -79,12 +79,20 @@ class PipelineCounters:
     sink_errors: int = 0
 
 
+def with_network_inputs(keypoints: LiftedKeypoints) -> LiftedKeypoints:
+    """`keypoints` with the fusion network's inputs from them (LiftedKeypoints.network_inputs) computed: the
+    live camera thread does it as a frame arrives (edge.runner.hand_over_frame), since most of the network's
+    input is a camera frame's, and so the tick, which waits for the pods, does not after its last sample."""
+    if keypoints.network_inputs is not None or not keypoints.seen:
+        return keypoints
+    encoded = encode_keypoints(keypoints.p_c_m, keypoints.p_r_m, keypoints.conf)
+    return dataclasses.replace(keypoints, network_inputs=encoded)
+
+
 class KeypointMailbox:
     """Hand-over from the camera thread: the last `keep_s` of lifted frames, so a tick processed late still
     finds the frame that belongs to it. Frames are never queued without bound: the oldest fall out, and
-    one that falls out before any tick looked at it is counted as dropped. `put` also encodes the frame for
-    the network (LiftedKeypoints.network_inputs) on the camera's thread: most of the network's input is a
-    camera frame's, and so the tick, which waits for the pods, does not encode it after its last sample."""
+    one that falls out before any tick looked at it is counted as dropped."""
 
     def __init__(self, keep_s: float = 1.0, max_rate_hz: float = 120.0) -> None:
         self._lock = threading.Lock()
@@ -96,9 +104,6 @@ class KeypointMailbox:
 
     def put(self, keypoints: LiftedKeypoints, arrived_s: float | None = None) -> None:
         arrived_s = time.monotonic() if arrived_s is None else arrived_s
-        if keypoints.network_inputs is None and keypoints.seen:
-            encoded = encode_keypoints(keypoints.p_c_m, keypoints.p_r_m, keypoints.conf)
-            keypoints = dataclasses.replace(keypoints, network_inputs=encoded)
         with self._lock:
             if len(self._frames) == self._frames.maxlen and not self._frames[0][2][0]:
                 self.dropped_unused += 1
@@ -207,8 +212,8 @@ class Pipeline:
             np.zeros((n, N_KEYPOINTS)),
         )
         ready = np.zeros(n, dtype=bool)
-        # The keypoints' network inputs where every fresh frame has them encoded already (the live tick)
-        kp_inputs: np.ndarray | None = _UNSEEN_INPUTS[None].repeat(n, axis=0)  # (n, N_KEYPOINT_INPUTS)
+        # The fresh frames' network inputs, used when every one has them encoded already (the live tick)
+        encoded: dict[int, np.ndarray] | None = {}
         inputs_arrived: list[list[float]] = [[] for _ in range(n)]
         for i, t_tick_s in enumerate(ticks_s):
             self.counters.ticks += 1
@@ -219,10 +224,10 @@ class Pipeline:
             kp = keypoints[i]
             if self.fresh(t_tick_s, kp) and kp.seen:  # type: ignore[union-attr]
                 p_c[i], p_r[i], conf[i] = kp.p_c_m, kp.p_r_m, kp.conf  # type: ignore[union-attr]
-                if kp_inputs is not None and kp.network_inputs is not None:  # type: ignore[union-attr]
-                    kp_inputs[i] = kp.network_inputs  # type: ignore[union-attr]
+                if encoded is not None and kp.network_inputs is not None:  # type: ignore[union-attr]
+                    encoded[i] = kp.network_inputs  # type: ignore[union-attr]
                 else:
-                    kp_inputs = None  # some are not: encode them all, vectorised
+                    encoded = None  # some are not (a replay): encode them all, vectorised
                 if arrived_kp[i] is not None:
                     inputs_arrived[i].append(arrived_kp[i])  # type: ignore[arg-type]
             if pods_arrived_s is not None:
@@ -233,6 +238,9 @@ class Pipeline:
         if idx.size == 0:
             return poses
         cal = self.calibration
+        keypoint_inputs = None
+        if encoded is not None:  # the others are unseen
+            keypoint_inputs = np.stack([encoded.get(i, _UNSEEN_INPUTS) for i in idx])
         rot_world_from_bone, acc_world_mps2 = apply_imu_calibration(
             quat[idx], acc[idx], cal.rot_model_from_imu, cal.rot_sensor_from_bone
         )
@@ -244,7 +252,7 @@ class Pipeline:
             p_r_m=p_r[idx],
             conf=conf[idx],
             bone_lengths_m=cal.bone_lengths_m,
-            keypoint_inputs=None if kp_inputs is None else kp_inputs[idx],
+            keypoint_inputs=keypoint_inputs,
         )
         out, root_cam_m, root_vel_cam_mps = self.fusion.run(frames, 1.0 / self.settings.tick_hz)
         rot_cw = np.asarray(cal.rot_camera_from_world)
@@ -295,4 +303,5 @@ __all__ = [
     "PipelineSettings",
     "PoseSink",
     "SITE_LOCATIONS",
+    "with_network_inputs",
 ]

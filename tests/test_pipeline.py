@@ -19,7 +19,7 @@ from edge.fusion.step import FusionPipeline
 from edge.output.pose import PoseFlags
 from edge.output.udp import UdpPoseSender, decode_pose
 from edge.perception.stage import LiftedKeypoints
-from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings, with_network_inputs
 from edge.pods.manager import TickSample
 from edge.pods.resample import Resampled
 
@@ -148,12 +148,14 @@ def test_step_many_gives_the_poses_of_step_in_turn(model: FusionModel) -> None:
 
 
 def test_keypoints_encoded_on_arrival_give_the_same_poses(model: FusionModel) -> None:
-    """The mailbox encodes each frame for the network as it arrives (the camera's thread): a tick that uses
-    those inputs gives the poses of one that encodes the keypoints itself."""
+    """The live camera thread encodes each frame for the network as it arrives (with_network_inputs): a
+    tick that uses those inputs gives the poses of one that encodes the keypoints itself, with unseen
+    frames among them."""
     t0 = 70.0
     tick_times = [t0 + k / 60 for k in range(20)]
-    # every 5th frame stale: the mailbox gives that tick the frame before (fresh enough)
+    # every 5th frame stale (the mailbox gives that tick the frame before), every 7th the subject unseen
     kps = [keypoints(t if k % 5 else t - 0.2) for k, t in enumerate(tick_times)]
+    kps = [LiftedKeypoints.unseen(kp.t_capture_s) if k % 7 == 6 else kp for k, kp in enumerate(kps)]
     kps[0] = keypoints(t0)
     box = KeypointMailbox()
     twin = FusionModel.load(model.onnx_path)  # its own recurrent state: the two pipelines step in turn
@@ -162,17 +164,18 @@ def test_keypoints_encoded_on_arrival_give_the_same_poses(model: FusionModel) ->
     raw.fusion.reset()
     pre.fusion.reset()
     for t, kp in zip(tick_times, kps, strict=True):
-        box.put(kp, arrived_s=t)
-        boxed, _ = box.for_tick(t, pre.settings)
-        assert boxed is None or boxed.network_inputs is not None
-        plain = None
-        if boxed is not None:
-            plain = dataclasses.replace(boxed, network_inputs=None)
+        encoded = with_network_inputs(kp)
+        assert (encoded.network_inputs is not None) == kp.seen
+        if kp.seen:
             np.testing.assert_array_equal(
-                boxed.network_inputs, encode_keypoints(plain.p_c_m, plain.p_r_m, plain.conf)
+                encoded.network_inputs, encode_keypoints(kp.p_c_m, kp.p_r_m, kp.conf)
             )
+        box.put(encoded, arrived_s=t)
+        boxed, _ = box.for_tick(t, pre.settings)
+        plain = None if boxed is None else dataclasses.replace(boxed, network_inputs=None)
         a, b = raw.step(t, ticks(t, t), plain), pre.step(t, ticks(t, t), boxed)
         assert a.flags == b.flags
         np.testing.assert_array_equal(a.rot_local, b.rot_local)
         np.testing.assert_array_equal(a.root_pos_m, b.root_pos_m)
-    assert raw.counters == pre.counters and raw.counters.camera_ticks == 20
+    assert raw.counters == pre.counters
+    assert 0 < raw.counters.camera_missing_ticks < 20 and raw.counters.camera_ticks > 10

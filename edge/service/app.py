@@ -22,10 +22,13 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from edge.cli_run import N_PODS, TICK_HZ, CameraThread, RunConfig, RunConfigError
 from edge.service.notify import SystemdNotifier, feed_interval_s
+
+if TYPE_CHECKING:
+    from edge.runner import TickCpu
 
 log = logging.getLogger(__name__)
 
@@ -180,7 +183,7 @@ def _run_service(
     stop: threading.Event,
     notifier: SystemdNotifier | None,
     state: ServiceState | None,
-    cpus,
+    cpus: TickCpu,
 ) -> dict:
     from edge import __version__
     from edge.body.shape import BodyShape
