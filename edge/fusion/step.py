@@ -10,6 +10,7 @@ import numpy as np
 
 from edge.body.fk import forward_kinematics
 from edge.body.keypoints import root_from_hips_m
+from edge.body.sensor_sites import SENSOR_SITES
 from edge.body.shape import MEAN_BODY, BodyShape
 from edge.body.skeleton import COCO_TRUNK9, FOOT_JOINTS, IMU_SITE_ORDER
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
@@ -35,10 +36,31 @@ def position_measurement(
     return root_m, (float(conf_mean) if np.ndim(conf_mean) == 0 else conf_mean)
 
 
+def pod_lever_camera_m(
+    rot_camera_from_root: np.ndarray,
+    pod_in_pelvis_m: np.ndarray,
+    lever_before_camera_m: np.ndarray | None,
+    dt_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pelvis pod's lever arm: (lever (T, 3) m, its velocity (T, 3) m/s), camera frame.
+
+    lever = R_camera_from_root p_pod, the pod's point from the root joint (10 cm, on the back); its velocity
+    by the backward difference from `lever_before_camera_m` (3,), the frame before (None at a start: at rest).
+    `rot_camera_from_root` (T, 3, 3)."""
+    lever = rot_camera_from_root @ pod_in_pelvis_m
+    before = lever[:1] if lever_before_camera_m is None else lever_before_camera_m[None]
+    return lever, np.diff(np.concatenate([before, lever]), axis=0) / dt_s
+
+
 class FusionPipeline:
     """The live per-frame path: encode -> model.step -> decode -> FK of the feet -> tracker, one frame a call.
 
-    `run_fusion` gives the same numbers over a whole sequence (tested); this is what `sipose bench` times.
+    The tracker runs on the pelvis pod's point, not on the root joint: the pod measures that point's
+    acceleration, which differs from the root's by the lever arm's (a turn of the pelvis swings a pod 10 cm
+    behind the root at 0.6 m/s in a pirouette). So the root's measurements (camera position, the network's
+    dT, the planted foot) are moved to the pod by the lever (pod_lever_camera_m), and the estimate moved
+    back. `run_fusion` gives the same numbers over a whole sequence (tested); this is what `sipose bench`
+    times.
     """
 
     def __init__(
@@ -53,15 +75,22 @@ class FusionPipeline:
         self.use_shape = bool(getattr(model, "use_shape", True) if use_shape is None else use_shape)
         self.shape = shape if self.use_shape else MEAN_BODY
         self.tracker = RootTracker(tracker_settings)
+        # the pelvis pod's point in the pelvis frame (edge.body.sensor_sites)
+        self._pod_in_pelvis_m = SENSOR_SITES[PELVIS].point_in_bone_m(self.shape.offsets_m())
         self._feet_prev_camera_m: np.ndarray | None = None
+        self._lever_before_camera_m: np.ndarray | None = None  # (3,): the last frame's lever
+        self._reset_root: tuple[np.ndarray, np.ndarray | None] | None = None  # applied on the next frame
 
     def reset(
         self, root_pos_camera_m: np.ndarray | None = None, root_vel_camera_mps: np.ndarray | None = None
     ) -> None:
         """A new sequence: zero the network state, restart the tracker (from a known root state if given)."""
         self.model.reset()
-        self.tracker.reset(root_pos_camera_m, root_vel_camera_mps)
+        self.tracker.reset()
         self._feet_prev_camera_m = None
+        self._lever_before_camera_m = None
+        # the tracker's state is the pod's: a known root state is moved there with the first frame's lever
+        self._reset_root = None if root_pos_camera_m is None else (root_pos_camera_m, root_vel_camera_mps)
 
     def step(self, frame, dt_s: float):
         """One frame (edge.fusion.encoding.FrameInputs without leading dims) -> (FrameOutputs, root (3,))."""
@@ -89,23 +118,38 @@ class FusionPipeline:
         foot_vel_mps = np.diff(np.concatenate([prev, feet_cam_m]), axis=0) / dt_s
         self._feet_prev_camera_m = feet_cam_m[-1]
         acc_world = np.asarray(frames.imu_acc_world_mps2, dtype=np.float64)[..., PELVIS, :]
-        acc_cam = acc_world[..., None, :] @ rot_cw_t  # (..., 1, 3)
-        acc_cam = acc_cam[..., 0, :]
-        t_meas, conf_mean = position_measurement(
-            frames.p_c_m, frames.conf, rot_cw @ rot_world_from_root, self.shape
-        )
+        acc_pod_cam = acc_world[..., None, :] @ rot_cw_t  # (..., 1, 3)
+        acc_pod_cam = acc_pod_cam[..., 0, :]
+        rot_camera_from_root = rot_cw @ rot_world_from_root
+        t_meas, conf_mean = position_measurement(frames.p_c_m, frames.conf, rot_camera_from_root, self.shape)
         if single:
-            acc_cam, t_meas, conf_mean = acc_cam[None], t_meas[None], np.atleast_1d(conf_mean)
+            acc_pod_cam, rot_camera_from_root = acc_pod_cam[None], rot_camera_from_root[None]
+            t_meas, conf_mean = t_meas[None], np.atleast_1d(conf_mean)
             vel_net, contact = out.root_vel_camera_mps[None], out.contact_prob[None]
         else:
             vel_net, contact = out.root_vel_camera_mps, out.contact_prob
+        lever_m, lever_vel_mps = pod_lever_camera_m(
+            rot_camera_from_root, self._pod_in_pelvis_m, self._lever_before_camera_m, dt_s
+        )
+        self._lever_before_camera_m = lever_m[-1]
+        if self._reset_root is not None:
+            pos0, vel0 = self._reset_root
+            self.tracker.reset(pos0 + lever_m[0], None if vel0 is None else vel0 + lever_vel_mps[0])
+            self._reset_root = None
+        # the root's measurements moved to the pod's point
+        pod_meas_m, vel_pod_mps = t_meas + lever_m, vel_net + lever_vel_mps
+        foot_vel_rel_pod_mps = foot_vel_mps - lever_vel_mps[:, None, :]
         root_cam_m = np.empty((len(foot_vel_mps), 3))
         root_vel_mps = np.empty((len(foot_vel_mps), 3))
+        tracker = self.tracker
         for t in range(len(foot_vel_mps)):
-            root_cam_m[t] = self.tracker.update(
-                acc_cam[t], t_meas[t], vel_net[t], float(conf_mean[t]), contact[t], dt_s, foot_vel_mps[t]
-            )
-            root_vel_mps[t] = self.tracker.root_vel_camera_mps
+            root_cam_m[t] = tracker.update(
+                acc_pod_cam[t], pod_meas_m[t], vel_pod_mps[t], float(conf_mean[t]), contact[t], dt_s,
+                foot_vel_rel_pod_mps[t],
+            )  # fmt: skip
+            root_vel_mps[t] = tracker.root_vel_camera_mps
+        root_cam_m -= lever_m  # the pod's point back to the root
+        root_vel_mps -= lever_vel_mps
         if single:
             return out, root_cam_m[0], root_vel_mps[0]
         return out, root_cam_m, root_vel_mps
