@@ -82,6 +82,26 @@ def test_state_carries_between_steps_and_reset_clears_it(artifacts: Path, x_seq:
     assert model.session.get_session_options().intra_op_num_threads == 1
 
 
+def test_bound_buffers_give_the_plain_session_run(artifacts: Path, x_seq: np.ndarray) -> None:
+    # step() runs on I/O-bound buffers, the state alternating between two: the same numbers as feeding the
+    # session fresh arrays, through a state set from outside, and no returned y is overwritten later.
+    model = FusionModel.load(NAME, model_dir=artifacts)
+    state = np.zeros((1, model.n_state), np.float32)
+    plain = []
+    for frame in x_seq:
+        y, state = model.session.run(None, {"x": frame[None], "state_in": state})
+        plain.append(y[0])
+    model.run_sequence(x_seq[:10])  # a state to forget
+    model.reset()
+    ys = [model.step(frame) for frame in x_seq[:45]]
+    saved = model.state
+    other = FusionModel.load(NAME, model_dir=artifacts)
+    other.state = saved  # another session continues from this state
+    ys += [other.step(frame) for frame in x_seq[45:]]
+    np.testing.assert_array_equal(np.stack(ys), np.stack(plain))
+    np.testing.assert_array_equal(other.state, state[0])
+
+
 def test_load_by_path_and_by_name_from_the_model_dir(
     artifacts: Path, x_seq: np.ndarray, monkeypatch: pytest.MonkeyPatch
 ) -> None:

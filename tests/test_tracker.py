@@ -13,7 +13,11 @@ DT_S = 1.0 / FPS
 # foot); the shipped defaults are tuned to the fusion model's real errors instead (edge/tracker.py).
 # The scenes' own noises (their acceleration: 0.1 m/s^2 white plus a 0.07 m/s^2 bias, so a loose 1.0)
 MATCHED = TrackerSettings(
-    acc_noise_mps2=1.0, pos_noise_m=0.03, vel_noise_mps=0.1, contact_vel_noise_mps=0.05, max_correction_mps=1.0
+    acc_noise_mps2=1.0,
+    pos_noise_m=0.03,
+    vel_noise_mps=0.1,
+    contact_vel_noise_mps=0.05,
+    max_correction_mps=1.0,
 )
 
 

@@ -187,8 +187,14 @@ class FusionModel:
         # Trained with the body-shape input (else the mean-body ablation); from NAME.json's model_config.
         self.use_shape = bool((meta.get("model_config") or {}).get("use_shape", True))
         self._check_graph()
-        self._x = np.zeros((1, self.n_input), dtype=np.float32)  # (1, N_INPUT) reused every step
-        self._state = np.zeros((1, self.n_state), dtype=np.float32)  # (1, N_STATE)
+        # onnxruntime reads and writes these buffers in place (I/O binding): no allocation per step, which
+        # took 70-80 us off a live (cache-cold) step. The state alternates between two buffers, each step
+        # reading one and writing the other; `_state` is the one the next step reads.
+        self._x = np.zeros((1, self.n_input), dtype=np.float32)  # (1, N_INPUT)
+        self._y = np.zeros((1, self.n_output), dtype=np.float32)  # (1, N_OUTPUT)
+        self._buffers = (np.zeros((1, self.n_state), np.float32), np.zeros((1, self.n_state), np.float32))
+        self._bindings = (self._binding(0), self._binding(1))
+        self._current = 0
 
     @classmethod
     def load(
@@ -249,11 +255,25 @@ class FusionModel:
                         "as NAME.json says"
                     )
 
+    def _binding(self, read: int) -> Any:
+        """The I/O binding of a step that reads the state from buffer `read` and writes the other."""
+        binding = self.session.io_binding()
+        binding.bind_cpu_input("x", self._x)
+        binding.bind_cpu_input("state_in", self._buffers[read])
+        for name, array in (("y", self._y), ("state_out", self._buffers[1 - read])):
+            binding.bind_output(name, "cpu", 0, np.float32, list(array.shape), array.ctypes.data)
+        return binding
+
     # --- state ------------------------------------------------------------------------------------------
+
+    @property
+    def _state(self) -> np.ndarray:
+        """(1, N_STATE) the state the next step reads."""
+        return self._buffers[self._current]
 
     def reset(self) -> None:
         """Zero the recurrent state (a new sequence / subject)."""
-        self._state = np.zeros((1, self.n_state), dtype=np.float32)
+        self._state.fill(0.0)
 
     @property
     def state(self) -> np.ndarray:
@@ -265,7 +285,7 @@ class FusionModel:
         value = np.asarray(value, dtype=np.float32).reshape(-1)
         if value.shape != (self.n_state,):
             raise FusionModelError(f"state has shape {value.shape}, expected ({self.n_state},)")
-        self._state = value[None].copy()
+        self._state[0] = value
 
     # --- running ----------------------------------------------------------------------------------------
 
@@ -275,9 +295,9 @@ class FusionModel:
         if x.shape != (self.n_input,):
             raise FusionModelError(f"x has shape {x.shape}, expected ({self.n_input},)")
         self._x[0] = x
-        y, state = self.session.run(OUTPUT_NAMES, {"x": self._x, "state_in": self._state})
-        self._state = state
-        return y[0]
+        self.session.run_with_iobinding(self._bindings[self._current])
+        self._current = 1 - self._current
+        return self._y[0].copy()
 
     def run_sequence(self, x: np.ndarray, reset: bool = True) -> np.ndarray:
         """x (T, N_INPUT) -> y (T, N_OUTPUT), by `step` per frame (the live system's path)."""
