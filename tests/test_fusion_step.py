@@ -33,8 +33,10 @@ def test_the_lever_is_the_site_tables_pod_point_and_its_velocity_chains() -> Non
     np.testing.assert_allclose(vel[0], 0.0)  # a start is at rest
     np.testing.assert_allclose(np.linalg.norm(vel[1:], axis=1), 2.0 * np.pi * 0.1, rtol=0.01)  # omega r
     # frame by frame with the lever before each: the same numbers as the whole sequence
-    one_by_one = [pod_lever_camera_m(rot[t : t + 1], pod_in_pelvis_m, lever[t - 2], 1.0 / FPS)[1][0]
-                  for t in range(2, 11)]  # fmt: skip (rot[t]'s lever is lever[t - 1])
+    one_by_one = [
+        pod_lever_camera_m(rot[t : t + 1], pod_in_pelvis_m, lever[t - 2], 1.0 / FPS)[1][0]
+        for t in range(2, 11)
+    ]  # rot[t]'s lever is lever[t - 1]
     np.testing.assert_allclose(np.array(one_by_one), vel[1:], atol=1e-12)
 
 
