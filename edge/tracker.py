@@ -6,10 +6,11 @@ no I/O, no clock. Frame: the OpenCV left camera (x right, y down, z forward), me
 
 State x = [p (3), v (3)]. Each frame, in this order:
 
-1. Predict with constant acceleration over `dt_s`: p += v dt + a dt^2 / 2, v += a dt, where a is the root's
-   gravity-free acceleration in the camera frame (the pelvis pod's, less its lever arm's:
-   edge.fusion.step.root_acc_camera_mps2). Process noise: white acceleration of std `acc_noise_mps2` (what
-   the pod's acceleration does not explain: noise, bias, gravity leaking through a tilt error).
+1. Predict with constant acceleration over `dt_s`: p += v dt + a dt^2 / 2, v += a dt, where a is the tracked
+   point's gravity-free acceleration in the camera frame. edge.fusion.step tracks the pelvis pod's point
+   (whose acceleration the pod measures) and moves the root's measurements there by the pod's lever arm.
+   Process noise: white acceleration of std `acc_noise_mps2` (what the pod's acceleration does not
+   explain: noise, bias, gravity leaking through a tilt error).
 2. Velocity measurement: the network's dT (per second), std `vel_noise_mps`.
 3. Foot contact (max(contact_prob) > `contact_threshold`): a zero-velocity pseudo-measurement of the
    contact foot. With `foot_vel_root_rel_camera_mps` (2, 3) given (d/dt of foot minus root, in the camera
@@ -102,7 +103,7 @@ class TrackerSettings:
     # The noise figures and max_correction_mps were tuned on 8 validation files (subjects 02, 39, 94;
     # stereo, dropout): TE 6.9 / 14.3 cm, against 48 / 56 cm with the first guesses (0.05, 0.15, 0.05, 1.0).
     # Trusting dT or the foot contact more during a camera dropout only made the drift worse (0.1-0.3).
-    # acc_noise_mps2 was 1.0 until the pod's lever arm came out of its acceleration; 0.1 since (models/
+    # acc_noise_mps2 was 1.0 while the pod's acceleration was taken as the root's; 0.1 since (models/
     # README.md, "The 2 s camera dropout"): TE with the camera / during a 2 s dropout 6.04 / 21.6 -> 4.45 /
     # 17.8 cm on the validation subjects, 5.14 / 30.4 -> 3.95 / 18.4 cm on training subjects 01, 16, 60.
     acc_noise_mps2: float = 0.1  # process noise: white acceleration std not explained by the pelvis IMU

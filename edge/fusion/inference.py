@@ -258,9 +258,9 @@ class FusionModel:
     def _binding(self, read: int) -> Any:
         """The I/O binding of a step that reads the state from buffer `read` and writes the other."""
         binding = self.session.io_binding()
-        binding.bind_cpu_input("x", self._x)
-        binding.bind_cpu_input("state_in", self._buffers[read])
-        for name, array in (("y", self._y), ("state_out", self._buffers[1 - read])):
+        for name, array in zip(INPUT_NAMES, (self._x, self._buffers[read]), strict=True):
+            binding.bind_cpu_input(name, array)
+        for name, array in zip(OUTPUT_NAMES, (self._y, self._buffers[1 - read]), strict=True):
             binding.bind_output(name, "cpu", 0, np.float32, list(array.shape), array.ctypes.data)
         return binding
 
