@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -248,6 +249,40 @@ def test_recorder_process_round_trip_and_status(tmp_path: Path) -> None:
     got = read_recording(final.files[0])
     assert got.pods["PELVIS"].seq.tolist() == list(range(300)) and len(got.poses) == 1
     assert sum(got.messages_by_topic.values()) == final.messages and got.end.ended_cleanly
+
+
+def test_status_read_from_several_threads_while_recording(tmp_path: Path) -> None:
+    # The status page, the service loop and the sender thread all read the child's reports; they must never
+    # read the same Connection at once (that interleaves two messages: a corrupt pickle, seen once).
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def poll_status(rec: RecorderProcess) -> None:
+        try:
+            while not stop.is_set():
+                rec.status()
+        except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    with RecorderProcess(tmp_path) as rec:
+        readers = [threading.Thread(target=poll_status, args=(rec,)) for _ in range(3)]
+        for reader in readers:
+            reader.start()
+        for i in range(2000):
+            rec.write_pod_sample("pod0", BodyLocation.PELVIS, sample(i), i / 200)
+            if i % 100 == 0:
+                rec.flush()
+        rec.flush()
+        deadline = time.monotonic() + 20
+        while rec.status().messages < 200 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        stop.set()
+        for reader in readers:
+            reader.join(timeout=10)
+        # a torn message shows as an exception, or as a reader stuck waiting for bytes that never come
+        assert not any(reader.is_alive() for reader in readers), "a status() read hung"
+    assert not errors, errors
+    assert rec.status().messages >= 200
 
 
 # --- 2. a real filesystem fills up ---------------------------------------------------------------------

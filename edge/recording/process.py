@@ -96,6 +96,9 @@ class RecorderProcess(RecordingSink):
         self.process.stdout.close()
         self._init_sink()
         self._lock = threading.Lock()
+        # The sender thread and status() both read the child's reports; a Connection read by two threads at
+        # once interleaves their bytes (a corrupt pickle: seen once in the service test), so one at a time.
+        self._reports_lock = threading.Lock()
         self._batch: _Batch = []
         self._pending = 0  # messages handed to the sender thread, not yet sent
         self._dropped = 0  # dropped on this side (full, not encodable, child gone)
@@ -190,11 +193,12 @@ class RecorderProcess(RecordingSink):
         return self.process.poll() is None
 
     def _read_reports(self) -> None:
-        try:
-            while self._outbox.poll():
-                self._child_status = self._outbox.recv()
-        except (EOFError, OSError):
-            pass
+        with self._reports_lock:
+            try:
+                while self._outbox.poll():
+                    self._child_status = self._outbox.recv()
+            except (EOFError, OSError):
+                pass
 
     def _send_loop(self) -> None:
         while True:
