@@ -42,6 +42,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from edge.bench import BenchSettings, run_bench
+    from edge.demo import format_host
     from edge.errors import SiposeError
 
     try:
@@ -72,6 +73,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if report["latency_ms"] is not None:
         lat = report["latency_ms"]
         print(f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
+        print(format_host(lat["host"]))
     if report.get("replay") is not None:
         rep = report["replay"]
         speed = f"{rep['recorded_s']:.1f} s recorded in {rep['wall_s']:.2f} s = {rep['speed_x']:.1f}x"

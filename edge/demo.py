@@ -29,6 +29,7 @@ from edge.camera.source import StereoCalibration, StereoKeypoints
 from edge.demo_clip import DemoClip, load_demo_clip
 from edge.errors import SiposeError
 from edge.eval import metrics
+from edge.host import read_cpu_times, steal_pct
 from edge.mocap.bvh_write import BvhWriter
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
 from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
@@ -196,8 +197,10 @@ def _capture(
     pipeline: Pipeline | None = None
     calibration_info: dict = {}
     est_rot, est_root, est_frame, latency_ms = [], [], [], []
+    step_cpu_ms = []  # the tick thread's CPU time per pipeline step: what the host's load does to a tick
     udp = UdpPoseSender(udp_address)
     cpus.pin_tick_thread()
+    cpu_times_before = read_cpu_times()
     try:
         loop = tick_loop(
             manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips,
@@ -219,15 +222,18 @@ def _capture(
                         model_version={k: model.meta.get(k) for k in ("code_version", "training_data")},
                     )  # fmt: skip
                 continue
+            cpu0_s = time.thread_time()
             pose = pipeline.step(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
             if pose is None:
                 continue
+            step_cpu_ms.append(1e3 * (time.thread_time() - cpu0_s))
             est_frame.append(tick.index)
             est_rot.append(pose.rot_local)
             est_root.append(pose.root_pos_m)
             latency_ms.append(pose.latency_ms)
     finally:
         udp.close()
+    steal = steal_pct(cpu_times_before, read_cpu_times())
     if pipeline is None:
         why = "; ".join(collector.refusals) or (
             collector.status.message() if collector.status else "no ticks"
@@ -242,6 +248,12 @@ def _capture(
     result = _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
     result["ticks_skipped"] = skips.skipped  # behind real time (the calibration's fit, a busy CPU)
     result["tick_cpu"] = cpus.cpu
+    result["host"] = {
+        # None without /proc/stat; the tick CPU's is None when the tick loop is not pinned
+        "steal_pct": steal.get("all"),
+        "steal_pct_tick_cpu": None if cpus.cpu is None else steal.get(f"cpu{cpus.cpu}"),
+        "step_cpu_ms": {q: float(np.percentile(step_cpu_ms, int(q[1:]))) for q in ("p50", "p99")},
+    }
     return result
 
 
@@ -333,6 +345,19 @@ def write_preview(
     return path
 
 
+def format_host(host: dict | None) -> str:
+    """The host's share of the latency: the CPU a step took, and the time the hypervisor stole."""
+    if host is None:
+        return "host: n/a"
+    cpu = host["step_cpu_ms"]
+    line = f"host: a step took p50 {cpu['p50']:.2f} ms, p99 {cpu['p99']:.2f} ms of CPU"
+    if host["steal_pct"] is not None:
+        line += f"; {host['steal_pct']:.1f} % of the CPUs' time stolen by the hypervisor"
+        if host["steal_pct_tick_cpu"] is not None:
+            line += f" ({host['steal_pct_tick_cpu']:.1f} % of the tick CPU's)"
+    return line
+
+
 def format_summary(result: dict) -> str:
     acc, lat, cal = result["accuracy"], result["latency_ms"], result["calibration"]
     te_cam = acc["te_cm_camera"]
@@ -346,6 +371,7 @@ def format_summary(result: dict) -> str:
         "camera dropout",
         f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms"
         + (f" (tick loop on CPU {result['tick_cpu']} alone)" if result.get("tick_cpu") is not None else ""),
+        format_host(result.get("host")),
         f"accuracy: JPE {acc['jpe_mm']:.1f} mm, SIP {acc['sip_deg']:.1f} deg, "
         f"angle {acc['angle_deg']:.1f} deg, "
         f"TE {acc['te_cm']:.1f} cm (camera {te_cam:.1f} cm, dropout {te_drop:.1f} cm)",

@@ -41,6 +41,8 @@ def test_report_has_every_key_with_sane_numbers(artifacts: Path) -> None:
     # end to end through the live pipeline (a demo session on pod-sim processes): milliseconds, not seconds
     lat = report["latency_ms"]
     assert 0 < lat["p50"] <= lat["p99"] < 1000.0 and lat["frames"] >= 200
+    assert 0 < lat["host"]["step_cpu_ms"]["p50"] <= lat["host"]["step_cpu_ms"]["p99"] < 1000.0
+    assert 0.0 <= lat["host"]["steal_pct"] <= 100.0
     # that session's recording replayed: every pose again, faster than it was recorded
     replay = report["replay"]
     assert replay["poses"] == lat["frames"] and replay["speed_x"] > 1.0 and replay["recorded_s"] > 4.0

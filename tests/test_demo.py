@@ -48,6 +48,13 @@ def test_demo_runs_and_reports_honest_figures(tmp_path: Path) -> None:
     # The tick loop ran on a CPU of its own where there are two (edge.runner.TickCpu).
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
     assert summary["tick_cpu"] == (max(allowed) if len(allowed) >= 2 else None)
+    # The host's share (edge.host): the CPU a step took, under the wall-clock step; the steal time of the
+    # whole machine and of the tick's CPU, percentages (Linux has /proc/stat).
+    host = summary["host"]
+    assert 0.0 < host["step_cpu_ms"]["p50"] <= host["step_cpu_ms"]["p99"] < 1000.0
+    assert 0.0 <= host["steal_pct"] <= 100.0
+    assert (host["steal_pct_tick_cpu"] is None) == (summary["tick_cpu"] is None)
+    assert "host: a step took" in proc.stdout
 
     # Six pods; the one whose link dropped came back.
     pods = summary["pods"]

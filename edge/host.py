@@ -1,0 +1,54 @@
+"""How much of the CPUs the host left us: the steal time of a virtual machine, from /proc/stat (Linux).
+
+A latency figure means little without it. On a shared VM the hypervisor runs other guests on our CPUs
+("steal"), and every tick of the pipeline then takes longer on the CPU as well as off it. `sipose demo` and
+`sipose bench` report it beside the latency:
+
+    before = read_cpu_times()
+    ...the session...
+    steal_pct(before, read_cpu_times())          # {"all": %, "cpu0": %, ...}, or {} without /proc/stat
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+PROC_STAT = Path("/proc/stat")
+# /proc/stat's cpu columns: user nice system idle iowait irq softirq steal (guest time is inside user)
+_STEAL_COLUMN = 7
+_N_COLUMNS = 8
+
+CpuTimes = dict[str, tuple[int, int]]  # "all" / "cpuN" -> (total, steal) in clock ticks
+
+
+def parse_cpu_times(proc_stat_text: str) -> CpuTimes:
+    """The total and steal clock ticks of every "cpu" line of /proc/stat's text ("cpu" is "all")."""
+    times: CpuTimes = {}
+    for line in proc_stat_text.splitlines():
+        fields = line.split()
+        if not fields or not fields[0].startswith("cpu") or len(fields) < 1 + _N_COLUMNS:
+            continue
+        values = [int(v) for v in fields[1 : 1 + _N_COLUMNS]]
+        times["all" if fields[0] == "cpu" else fields[0]] = (sum(values), values[_STEAL_COLUMN])
+    return times
+
+
+def read_cpu_times(path: Path = PROC_STAT) -> CpuTimes:
+    """parse_cpu_times of /proc/stat now; {} where there is none (not Linux)."""
+    try:
+        return parse_cpu_times(path.read_text())
+    except OSError:
+        return {}
+
+
+def steal_pct(before: CpuTimes, after: CpuTimes) -> dict[str, float]:
+    """Per CPU (and "all"), the percentage of the time between the two readings that was stolen."""
+    out = {}
+    for name, (total_after, steal_after) in after.items():
+        if name not in before:
+            continue
+        total_before, steal_before = before[name]
+        elapsed = total_after - total_before
+        if elapsed > 0:
+            out[name] = 100.0 * (steal_after - steal_before) / elapsed
+    return out
