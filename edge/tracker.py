@@ -4,13 +4,16 @@ DESIGN.md "Tracker and camera dropout". A pure state machine (STYLE.md practice 
 `.reset(...)`, `.update(...)` once per frame, the state in `.root_pos_camera_m` / `.root_vel_camera_mps`;
 no I/O, no clock. Frame: the OpenCV left camera (x right, y down, z forward), metres, seconds.
 
-State x = [p (3), v (3)]. Each frame, in this order:
+State x = [p (3), v (3), b (3)]: position, velocity, and the bias of the measured acceleration. Each frame,
+in this order:
 
-1. Predict with constant acceleration over `dt_s`: p += v dt + a dt^2 / 2, v += a dt, where a is the tracked
-   point's gravity-free acceleration in the camera frame. edge.fusion.step tracks the pelvis pod's point
-   (whose acceleration the pod measures) and moves the root's measurements there by the pod's lever arm.
-   Process noise: white acceleration of std `acc_noise_mps2` (what the pod's acceleration does not
-   explain: noise, bias, gravity leaking through a tilt error).
+1. Predict with constant acceleration over `dt_s`: p += v dt + (a - b) dt^2 / 2, v += (a - b) dt, where a
+   is the tracked point's gravity-free acceleration as measured, in the camera frame. edge.fusion.step
+   tracks the pelvis pod's point (whose acceleration the pod measures) and moves the root's measurements
+   there by the pod's lever arm. Process noise: white acceleration of std `acc_noise_mps2` (the
+   accelerometer's noise), and a random walk of the bias, `acc_bias_walk_mps2_per_sqrt_s`: gravity leaking
+   through the pod's slowly wandering tilt error (0.5 deg is 0.09 m/s^2). While the camera sees the
+   subject, the position updates learn the bias; during a dropout the prediction takes it out.
 2. Velocity measurement: the network's dT (per second), std `vel_noise_mps`.
 3. Foot contact (max(contact_prob) > `contact_threshold`): a zero-velocity pseudo-measurement of the
    contact foot. With `foot_vel_root_rel_camera_mps` (2, 3) given (d/dt of foot minus root, in the camera
@@ -22,11 +25,10 @@ State x = [p (3), v (3)]. Each frame, in this order:
    the filter carries the root on the IMU (steps 1-3).
 
 The filter steps are filterpy's (DESIGN.md) written out for this model. Every noise is isotropic (the same
-on x, y and z), F acts on each axis alone and H picks the position or the velocity block, so the 6 x 6
-covariance is always kron(P_axis, I3): the three axes share one 2 x 2 covariance P_axis = [[pp, pv], [pv,
-vv]], and the filter is three 2-state filters with one covariance, in plain floats. The same numbers as
-filterpy's 6-state filter (tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency
-only); one frame went 150 -> 25 us.
+on x, y and z), F acts on each axis alone and H picks the position or the velocity block, so the 9 x 9
+covariance is always kron(P_axis, I3): the three axes share one 3 x 3 covariance P_axis of (p, v, b), and
+the filter is three 3-state filters with one covariance, in plain floats. The same numbers as filterpy's
+9-state filter (tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency only).
 
 Return from dropout without a jump, in two layers:
 - the variance of T is inflated by `return_gain` on the first frame the camera is back after a dropout of
@@ -47,49 +49,59 @@ import numpy as np
 from edge.errors import SiposeError
 
 Vec3 = tuple[float, float, float]
-AxisCov = tuple[float, float, float]  # (pp, pv, vv): the covariance of one axis's (position, velocity)
-POS, VEL = 0, 1  # the state's blocks; a measurement observes one of them
+State = tuple[Vec3, Vec3, Vec3]  # (p, v, b), each over the x, y, z axes
+# The 3 x 3 covariance of one axis's (p, v, b), shared by the axes: its upper triangle, row by row
+AxisCov = tuple[float, float, float, float, float, float]  # (pp, pv, pb, vv, vb, bb)
+POS, VEL, BIAS = 0, 1, 2  # the state's blocks; a measurement observes POS or VEL
+_ENTRIES = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # AxisCov's (row, column)
+_INDEX = ((0, 1, 2), (1, 3, 4), (2, 4, 5))  # (row, column) -> AxisCov's position
+
+
+def axis_cov_matrix(cov: AxisCov) -> np.ndarray:
+    """The (3, 3) matrix of an AxisCov."""
+    return np.array([[cov[_INDEX[i][j]] for j in range(3)] for i in range(3)])
 
 
 def kf_predict(
-    pos: Vec3, vel: Vec3, cov: AxisCov, acc: Vec3, dt_s: float, acc_noise_mps2: float
-) -> tuple[Vec3, Vec3, AxisCov]:
-    """Constant-acceleration predict of (p, v) over dt_s with acceleration `acc` and white acceleration
-    noise: x = F x + B a, P = F P F^T + Q with F = [[1, dt], [0, 1]], B = [dt^2 / 2, dt], Q = B B^T sigma^2
-    (filterpy's predict, per axis)."""
-    half_dt2 = 0.5 * dt_s * dt_s
-    pos = tuple(p + v * dt_s + a * half_dt2 for p, v, a in zip(pos, vel, acc, strict=True))  # type: ignore[assignment]
-    vel = tuple(v + a * dt_s for v, a in zip(vel, acc, strict=True))  # type: ignore[assignment]
-    pp, pv, vv = cov
+    x: State, cov: AxisCov, acc: Vec3, dt_s: float, acc_noise_mps2: float, bias_walk_mps2_per_sqrt_s: float
+) -> tuple[State, AxisCov]:
+    """Constant-acceleration predict over dt_s with the measured acceleration `acc` less the bias:
+    x = F x + B a, P = F P F^T + Q, F = [[1, dt, -dt^2/2], [0, 1, -dt], [0, 0, 1]], B = [dt^2/2, dt, 0],
+    Q = B B^T sigma_a^2 + diag(0, 0, sigma_b^2 dt) (filterpy's predict, per axis; F P F^T written out)."""
+    pos, vel, bias = x
+    h = 0.5 * dt_s * dt_s
+    acc_free = [a - b for a, b in zip(acc, bias, strict=True)]
+    pos = tuple(p + v * dt_s + a * h for p, v, a in zip(pos, vel, acc_free, strict=True))  # type: ignore[assignment]
+    vel = tuple(v + a * dt_s for v, a in zip(vel, acc_free, strict=True))  # type: ignore[assignment]
+    pp, pv, pb, vv, vb, bb = cov
+    # rows of F P
+    fp00, fp01, fp02 = pp + dt_s * pv - h * pb, pv + dt_s * vv - h * vb, pb + dt_s * vb - h * bb
+    fp11, fp12 = vv - dt_s * vb, vb - dt_s * bb
     q = acc_noise_mps2 * acc_noise_mps2
     cov = (
-        pp + 2.0 * dt_s * pv + dt_s * dt_s * vv + half_dt2 * half_dt2 * q,
-        pv + dt_s * vv + half_dt2 * dt_s * q,
-        vv + dt_s * dt_s * q,
+        fp00 + dt_s * fp01 - h * fp02 + h * h * q,
+        fp01 - dt_s * fp02 + h * dt_s * q,
+        fp02,
+        fp11 - dt_s * fp12 + dt_s * dt_s * q,
+        fp12,
+        bb + bias_walk_mps2_per_sqrt_s * bias_walk_mps2_per_sqrt_s * dt_s,
     )
-    return pos, vel, cov
+    return (pos, vel, bias), cov
 
 
-def kf_update(
-    pos: Vec3, vel: Vec3, cov: AxisCov, z: Vec3, var: float, block: int
-) -> tuple[Vec3, Vec3, AxisCov]:
+def kf_update(x: State, cov: AxisCov, z: Vec3, var: float, block: int) -> tuple[State, AxisCov]:
     """Update with z observing the position (block POS) or the velocity (VEL) with noise var per axis:
-    filterpy's update in Joseph form, P = (I - K H) P (I - K H)^T + K R K^T, per axis."""
-    pp, pv, vv = cov
-    # o: the observed component's variance, c: the covariance, u: the unobserved one's variance
-    o, u = (pp, vv) if block == POS else (vv, pp)
-    s = o + var
-    k_obs, k_other = o / s, pv / s
-    observed, other = (pos, vel) if block == POS else (vel, pos)
-    innovation = [zi - xi for zi, xi in zip(z, observed, strict=True)]
-    observed = tuple(xi + k_obs * e for xi, e in zip(observed, innovation, strict=True))  # type: ignore[assignment]
-    other = tuple(xi + k_other * e for xi, e in zip(other, innovation, strict=True))  # type: ignore[assignment]
-    o_new = (1.0 - k_obs) ** 2 * o + var * k_obs * k_obs
-    c_new = (1.0 - k_obs) * (pv - o * k_other) + var * k_obs * k_other
-    u_new = u - 2.0 * k_other * pv + k_other * k_other * (o + var)
-    if block == POS:
-        return observed, other, (o_new, c_new, u_new)
-    return other, observed, (u_new, c_new, o_new)
+    filterpy's update in Joseph form, P = (I - K H) P (I - K H)^T + K R K^T, per axis. With c = P H^T (the
+    observed column) and s = H P H^T + R, K = c / s and that form is P - K c^T - c K^T + s K K^T."""
+    c = tuple(cov[_INDEX[i][block]] for i in range(3))
+    s = c[block] + var
+    k = tuple(ci / s for ci in c)
+    innovation = [zi - xi for zi, xi in zip(z, x[block], strict=True)]
+    x = tuple(tuple(xi + kj * e for xi, e in zip(x[j], innovation, strict=True)) for j, kj in enumerate(k))  # type: ignore[assignment]
+    cov = tuple(
+        p - k[i] * c[j] - c[i] * k[j] + s * k[i] * k[j] for p, (i, j) in zip(cov, _ENTRIES, strict=True)
+    )  # type: ignore[assignment]
+    return x, cov
 
 
 class TrackerError(SiposeError):
@@ -103,10 +115,13 @@ class TrackerSettings:
     # The noise figures and max_correction_mps were tuned on 8 validation files (subjects 02, 39, 94;
     # stereo, dropout): TE 6.9 / 14.3 cm, against 48 / 56 cm with the first guesses (0.05, 0.15, 0.05, 1.0).
     # Trusting dT or the foot contact more during a camera dropout only made the drift worse (0.1-0.3).
-    # acc_noise_mps2 was 1.0 while the pod's acceleration was taken as the root's; 0.1 since (models/
-    # README.md, "The 2 s camera dropout"): TE with the camera / during a 2 s dropout 6.04 / 21.6 -> 4.45 /
-    # 17.8 cm on the validation subjects, 5.14 / 30.4 -> 3.95 / 18.4 cm on training subjects 01, 16, 60.
-    acc_noise_mps2: float = 0.1  # process noise: white acceleration std not explained by the pelvis IMU
+    # The acceleration terms (models/README.md, "The 2 s camera dropout": TE with the camera / during a 2 s
+    # dropout on the validation subjects): 1.0 m/s^2 while the pod's acceleration was taken as the root's
+    # (6.04 / 21.6 cm); 0.1 on the pod's point (4.45 / 17.8 cm); 0.05 with the bias state (3.62 / 11.4 cm).
+    acc_noise_mps2: float = 0.05  # process noise: white acceleration std not explained by the pelvis IMU
+    # The acceleration's bias (the tilt error's gravity): its prior std and its random walk. 0 and 0: none.
+    acc_bias_std_mps2: float = 0.1
+    acc_bias_walk_mps2_per_sqrt_s: float = 0.001
     pos_noise_m: float = 0.01  # std of the camera position measurement at keypoint confidence 1
     vel_noise_mps: float = 0.5  # std of the network's dT
     contact_vel_noise_mps: float = 1.0  # std of the foot-contact velocity pseudo-measurement
@@ -166,14 +181,22 @@ class RootTracker:
     ) -> None:
         """Forget everything; start from a known root state, or (None) from the first frame's network T."""
         s = self.settings
-        self._pos: Vec3 = (0.0, 0.0, 0.0)
-        self._vel: Vec3 = (0.0, 0.0, 0.0)
-        self._cov: AxisCov = (s.initial_pos_std_m**2, 0.0, s.initial_vel_std_mps**2)
+        zero: Vec3 = (0.0, 0.0, 0.0)
+        pos, vel = zero, zero
+        self._cov: AxisCov = (
+            s.initial_pos_std_m**2,
+            0.0,
+            0.0,
+            s.initial_vel_std_mps**2,
+            0.0,
+            s.acc_bias_std_mps2**2,
+        )
         self._initialised = root_pos_camera_m is not None
         if root_pos_camera_m is not None:
-            self._pos = _vec3("root_pos_camera_m", root_pos_camera_m)
+            pos = _vec3("root_pos_camera_m", root_pos_camera_m)
         if root_vel_camera_mps is not None:
-            self._vel = _vec3("root_vel_camera_mps", root_vel_camera_mps)
+            vel = _vec3("root_vel_camera_mps", root_vel_camera_mps)
+        self._x: State = (pos, vel, zero)
         self._dropout_s = 0.0  # how long the camera has been out (0 while it sees the subject)
         self._since_return_s = math.inf  # time since the camera came back after a dropout
         self.last_pos_correction_m = 0.0  # |position change| applied by the last T update (diagnostic)
@@ -181,18 +204,22 @@ class RootTracker:
     @property
     def root_pos_camera_m(self) -> np.ndarray:
         """(3,) the filtered root position, camera frame."""
-        return np.array(self._pos)
+        return np.array(self._x[POS])
 
     @property
     def root_vel_camera_mps(self) -> np.ndarray:
         """(3,) the filtered root velocity, camera frame."""
-        return np.array(self._vel)
+        return np.array(self._x[VEL])
+
+    @property
+    def acc_bias_camera_mps2(self) -> np.ndarray:
+        """(3,) the estimated bias of the measured acceleration, camera frame."""
+        return np.array(self._x[BIAS])
 
     @property
     def covariance(self) -> np.ndarray:
         """(6, 6) the state covariance of [p, v] (kron(P_axis, I3); see the module docstring)."""
-        pp, pv, vv = self._cov
-        return np.kron(np.array([[pp, pv], [pv, vv]]), np.eye(3))
+        return np.kron(axis_cov_matrix(self._cov), np.eye(3))
 
     @property
     def in_dropout(self) -> bool:
@@ -233,14 +260,14 @@ class RootTracker:
         camera_sees = conf_mean >= s.dropout_conf
 
         if not self._initialised:
-            self._pos, self._vel = t_net, dt_net
+            self._x = (t_net, dt_net, self._x[BIAS])
             self._initialised = True
 
         # 1. predict (constant acceleration over dt)
-        pos, vel, cov = kf_predict(self._pos, self._vel, self._cov, acc, dt_s, s.acc_noise_mps2)
+        x, cov = kf_predict(self._x, self._cov, acc, dt_s, s.acc_noise_mps2, s.acc_bias_walk_mps2_per_sqrt_s)
 
         # 2. the network's velocity
-        pos, vel, cov = kf_update(pos, vel, cov, dt_net, s.vel_noise_mps**2, VEL)
+        x, cov = kf_update(x, cov, dt_net, s.vel_noise_mps**2, VEL)
 
         # 3. foot contact: zero-velocity pseudo-measurement of the planted foot
         if max(contact_l, contact_r) > s.contact_threshold:
@@ -254,7 +281,7 @@ class RootTracker:
                 planted = foot_vel[0 if contact_l >= contact_r else 1].tolist()
                 z_vel = (-planted[0], -planted[1], -planted[2]) if all(map(math.isfinite, planted)) else None
             if z_vel is not None:
-                pos, vel, cov = kf_update(pos, vel, cov, z_vel, s.contact_vel_noise_mps**2, VEL)
+                x, cov = kf_update(x, cov, z_vel, s.contact_vel_noise_mps**2, VEL)
 
         # 4. the network's position, unless the camera is out
         self.last_pos_correction_m = 0.0
@@ -266,18 +293,20 @@ class RootTracker:
             if self._since_return_s < s.return_ramp_s:
                 inflation = s.return_gain ** (1.0 - self._since_return_s / s.return_ramp_s)
             var_m2 = (s.pos_noise_m / max(conf_mean, 1e-3)) ** 2 * inflation
-            pos_before, vel_before = pos, vel
-            pos, vel, cov = kf_update(pos, vel, cov, t_net, var_m2, POS)
-            step_m = math.dist(pos, pos_before)
+            before = x
+            x, cov = kf_update(x, cov, t_net, var_m2, POS)
+            step_m = math.dist(x[POS], before[POS])
             limit_m = s.max_correction_mps * dt_s
             if step_m > limit_m:  # the whole state correction scaled down with the position's
                 scale = limit_m / step_m
-                pos = tuple(b + (a - b) * scale for a, b in zip(pos, pos_before, strict=True))  # type: ignore[assignment]
-                vel = tuple(b + (a - b) * scale for a, b in zip(vel, vel_before, strict=True))  # type: ignore[assignment]
+                x = tuple(
+                    tuple(b + (a - b) * scale for a, b in zip(block, block_before, strict=True))
+                    for block, block_before in zip(x, before, strict=True)
+                )  # type: ignore[assignment]
                 step_m = limit_m
             self.last_pos_correction_m = step_m
             self._since_return_s += dt_s
         else:
             self._dropout_s += dt_s
-        self._pos, self._vel, self._cov = pos, vel, cov
-        return np.array(pos)
+        self._x, self._cov = x, cov
+        return np.array(x[POS])

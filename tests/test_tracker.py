@@ -102,6 +102,30 @@ def test_two_second_dropout_is_carried_with_bounded_drift() -> None:
     assert err_cm.max() < 30.0
 
 
+def test_an_acceleration_bias_is_learnt_with_the_camera_and_taken_out_in_a_dropout() -> None:
+    # The pod's tilt error leaks gravity into its acceleration: a slowly varying bias. 10 s with the camera,
+    # then 2 s without, dT uninformative (std 3 m/s, as far off as the network's can be).
+    rng = np.random.default_rng(4)
+    n, n_out = int(12 * FPS), int(2 * FPS)
+    pos, vel, acc_true = _walk(n, rng)
+    bias = np.array([0.09, -0.02, -0.07])  # m/s^2: 0.5 deg of tilt is 0.09
+    acc = acc_true + bias + rng.normal(0, 0.05, (n, 3))
+    t_net = pos + rng.normal(0, 0.03, (n, 3))
+    conf = np.where(np.arange(n) < n - n_out, 0.85, 0.0)
+    dt_net = vel + rng.normal(0, 3.0, (n, 3))
+    common = dict(acc_noise_mps2=0.05, pos_noise_m=0.03, vel_noise_mps=3.0)
+    with_bias = RootTracker(TrackerSettings(**common))
+    without = RootTracker(TrackerSettings(**common, acc_bias_std_mps2=0.0, acc_bias_walk_mps2_per_sqrt_s=0.0))
+    errs = []
+    for tracker in (with_bias, without):
+        tracker.reset(pos[0], vel[0])
+        est, _ = _run(tracker, acc, t_net, dt_net, conf)
+        errs.append(100 * np.linalg.norm(est[-n_out:] - pos[-n_out:], axis=1).mean())
+    np.testing.assert_allclose(with_bias.acc_bias_camera_mps2, bias, atol=0.03)
+    np.testing.assert_allclose(without.acc_bias_camera_mps2, 0.0)  # no bias state: the old filter
+    assert errs[0] < 0.5 * errs[1], errs
+
+
 def test_camera_return_converges_without_a_jump() -> None:
     scene = _dropout_scene(2)
     settings = MATCHED
@@ -170,64 +194,68 @@ def test_bad_settings_and_inputs_are_refused() -> None:
 
 
 def test_the_filter_steps_are_filterpys() -> None:
-    """kf_predict / kf_update are filterpy's 6-state KalmanFilter.predict / update (Joseph form) for the
+    """kf_predict / kf_update are filterpy's 9-state KalmanFilter.predict / update (Joseph form) for the
     tracker's isotropic noises and block-selecting H, written per axis: the same state and covariance,
     step after step."""
     from filterpy.kalman import KalmanFilter
 
-    from edge.tracker import POS, VEL, kf_predict, kf_update
+    from edge.tracker import POS, VEL, axis_cov_matrix, kf_predict, kf_update
 
     rng = np.random.default_rng(11)
-    reference = KalmanFilter(dim_x=6, dim_z=3)
-    root = rng.normal(size=(2, 2))
-    cov_axis = root @ root.T + 0.1 * np.eye(2)  # any SPD 2 x 2, shared by the axes
-    reference.x, reference.P = rng.normal(size=(6, 1)), np.kron(cov_axis, np.eye(3))
-    pos, vel = tuple(reference.x[:3, 0]), tuple(reference.x[3:, 0])
-    cov = (cov_axis[0, 0], cov_axis[0, 1], cov_axis[1, 1])
+    reference = KalmanFilter(dim_x=9, dim_z=3)
+    root = rng.normal(size=(3, 3))
+    cov_axis = root @ root.T + 0.1 * np.eye(3)  # any SPD 3 x 3, shared by the axes
+    reference.x, reference.P = rng.normal(size=(9, 1)), np.kron(cov_axis, np.eye(3))
+    x = tuple(tuple(reference.x[3 * b : 3 * b + 3, 0]) for b in range(3))
+    cov = tuple(cov_axis[i, j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
     eye3, zeros3 = np.eye(3), np.zeros((3, 3))
-    h_pos, h_vel = np.hstack([eye3, zeros3]), np.hstack([zeros3, eye3])
+    h_pos, h_vel = np.hstack([eye3, zeros3, zeros3]), np.hstack([zeros3, eye3, zeros3])
     for _ in range(300):
-        acc, dt_s, noise = rng.normal(size=3), float(rng.uniform(0.005, 0.05)), float(rng.uniform(0.1, 5))
-        f_mat = np.eye(6)
-        f_mat[:3, 3:] = dt_s * eye3
-        b_mat = np.vstack([0.5 * dt_s**2 * eye3, dt_s * eye3])
-        reference.predict(u=acc[:, None], B=b_mat, F=f_mat, Q=(b_mat @ b_mat.T) * noise**2)
-        pos, vel, cov = kf_predict(pos, vel, cov, tuple(acc), dt_s, noise)
+        acc, dt_s = rng.normal(size=3), float(rng.uniform(0.005, 0.05))
+        noise, walk = float(rng.uniform(0.1, 5)), float(rng.uniform(0.0, 0.1))
+        f_mat = np.kron([[1.0, dt_s, -0.5 * dt_s**2], [0.0, 1.0, -dt_s], [0.0, 0.0, 1.0]], eye3)
+        b_mat = np.vstack([0.5 * dt_s**2 * eye3, dt_s * eye3, zeros3])
+        q_mat = (b_mat @ b_mat.T) * noise**2
+        q_mat[6:, 6:] += eye3 * walk**2 * dt_s
+        reference.predict(u=acc[:, None], B=b_mat, F=f_mat, Q=q_mat)
+        x, cov = kf_predict(x, cov, tuple(acc), dt_s, noise, walk)
         for block in (VEL, POS) if rng.random() < 0.5 else (POS,):
             z, var = rng.normal(size=3), float(rng.uniform(1e-4, 1.0))
             reference.update(z[:, None], R=eye3 * var, H=h_pos if block == POS else h_vel)
-            pos, vel, cov = kf_update(pos, vel, cov, tuple(z), var, block)
-        np.testing.assert_allclose(np.r_[pos, vel], reference.x[:, 0], rtol=1e-9, atol=1e-12)
-        pp, pv, vv = cov
-        np.testing.assert_allclose(np.kron([[pp, pv], [pv, vv]], eye3), reference.P, rtol=1e-9, atol=1e-12)
+            x, cov = kf_update(x, cov, tuple(z), var, block)
+        np.testing.assert_allclose(np.concatenate(x), reference.x[:, 0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.kron(axis_cov_matrix(cov), eye3), reference.P, rtol=1e-9, atol=1e-12)
 
 
 def test_the_tracker_is_filterpys_filter() -> None:
     """A whole RootTracker run (contact, dropout, the return ramp, the correction limit) against filterpy's
-    6-state filter fed the same predicts and updates: the per-axis covariance loses nothing."""
+    9-state filter fed the same predicts and updates: the per-axis covariance loses nothing."""
     from filterpy.kalman import KalmanFilter
 
     scene = _dropout_scene(5)
     settings = TrackerSettings(max_correction_mps=1.0)
     tracker = RootTracker(settings)
     tracker.reset(scene["pos"][0], scene["vel"][0])
-    reference = KalmanFilter(dim_x=6, dim_z=3)
-    reference.x = np.r_[scene["pos"][0], scene["vel"][0]][:, None]
-    reference.P = np.diag([settings.initial_pos_std_m**2] * 3 + [settings.initial_vel_std_mps**2] * 3)
+    reference = KalmanFilter(dim_x=9, dim_z=3)
+    reference.x = np.r_[scene["pos"][0], scene["vel"][0], np.zeros(3)][:, None]
+    reference.P = np.diag(
+        [settings.initial_pos_std_m**2] * 3
+        + [settings.initial_vel_std_mps**2] * 3
+        + [settings.acc_bias_std_mps2**2] * 3
+    )
     eye3, zeros3 = np.eye(3), np.zeros((3, 3))
-    h_pos, h_vel = np.hstack([eye3, zeros3]), np.hstack([zeros3, eye3])
-    f_mat = np.eye(6)
-    f_mat[:3, 3:] = DT_S * eye3
-    b_mat = np.vstack([0.5 * DT_S**2 * eye3, DT_S * eye3])
+    h_pos, h_vel = np.hstack([eye3, zeros3, zeros3]), np.hstack([zeros3, eye3, zeros3])
+    f_mat = np.kron([[1.0, DT_S, -0.5 * DT_S**2], [0.0, 1.0, -DT_S], [0.0, 0.0, 1.0]], eye3)
+    b_mat = np.vstack([0.5 * DT_S**2 * eye3, DT_S * eye3, zeros3])
+    q_mat = (b_mat @ b_mat.T) * settings.acc_noise_mps2**2
+    q_mat[6:, 6:] += eye3 * settings.acc_bias_walk_mps2_per_sqrt_s**2 * DT_S
     contact = np.zeros((len(scene["acc"]), 2))
     contact[::3, 0] = 0.9  # a planted foot every third frame, with the dT form of the pseudo-measurement
     since_return_s, dropout_s = np.inf, 0.0
     for i in range(len(scene["acc"])):
         tracker.update(scene["acc"][i], scene["t_net"][i], scene["dt_net"][i], float(scene["conf"][i]),
                        contact[i], DT_S)  # fmt: skip
-        reference.predict(
-            u=scene["acc"][i][:, None], B=b_mat, F=f_mat, Q=(b_mat @ b_mat.T) * settings.acc_noise_mps2**2
-        )
+        reference.predict(u=scene["acc"][i][:, None], B=b_mat, F=f_mat, Q=q_mat)
         reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.vel_noise_mps**2, H=h_vel)
         if contact[i, 0] > settings.contact_threshold:
             reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.contact_vel_noise_mps**2, H=h_vel)
@@ -252,5 +280,6 @@ def test_the_tracker_is_filterpys_filter() -> None:
         else:
             dropout_s += DT_S
         np.testing.assert_allclose(tracker.root_pos_camera_m, reference.x[:3, 0], rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(tracker.root_vel_camera_mps, reference.x[3:, 0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tracker.root_vel_camera_mps, reference.x[3:6, 0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tracker.acc_bias_camera_mps2, reference.x[6:, 0], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tracker.covariance, reference.P, rtol=1e-9, atol=1e-12)
