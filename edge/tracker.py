@@ -1,7 +1,8 @@
-"""The root tracker: a Kalman filter on the root's position and velocity in the CAMERA frame.
+"""The root tracker: a Kalman filter on position, velocity and acceleration bias in the CAMERA frame.
 
 DESIGN.md "Tracker and camera dropout". A pure state machine (STYLE.md practice 5): `RootTracker(settings)`,
-`.reset(...)`, `.update(...)` once per frame, the state in `.root_pos_camera_m` / `.root_vel_camera_mps`;
+`.reset(...)`, `.update(...)` once per frame, the state in `.root_pos_camera_m` / `.root_vel_camera_mps` /
+`.acc_bias_camera_mps2`;
 no I/O, no clock. Frame: the OpenCV left camera (x right, y down, z forward), metres, seconds.
 
 State x = [p (3), v (3), b (3)]: position, velocity, and the bias of the measured acceleration. Each frame,
@@ -168,7 +169,7 @@ def _vec3(name: str, value: object) -> Vec3:
 
 
 class RootTracker:
-    """Kalman filter on root position + velocity (camera frame); see the module docstring."""
+    """Kalman filter on position, velocity and acceleration bias (camera frame); see the module docstring."""
 
     def __init__(self, settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS) -> None:
         self.settings = settings
