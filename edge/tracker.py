@@ -2,8 +2,8 @@
 
 DESIGN.md "Tracker and camera dropout". A pure state machine (STYLE.md practice 5): `RootTracker(settings)`,
 `.reset(...)`, `.update(...)` once per frame, the state in `.root_pos_camera_m` / `.root_vel_camera_mps` /
-`.acc_bias_camera_mps2`;
-no I/O, no clock. Frame: the OpenCV left camera (x right, y down, z forward), metres, seconds.
+`.acc_bias_camera_mps2`; no I/O, no clock. Frame: the OpenCV left camera (x right, y down, z forward),
+metres, seconds.
 
 State x = [p (3), v (3), b (3)]: position, velocity, and the bias of the measured acceleration. Each frame,
 in this order:
