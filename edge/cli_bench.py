@@ -42,8 +42,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from edge.bench import BenchSettings, run_bench
-    from edge.demo import format_host
     from edge.errors import SiposeError
+    from edge.host import format_host
 
     try:
         settings = BenchSettings(

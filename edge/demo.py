@@ -29,7 +29,7 @@ from edge.camera.source import StereoCalibration, StereoKeypoints
 from edge.demo_clip import DemoClip, load_demo_clip
 from edge.errors import SiposeError
 from edge.eval import metrics
-from edge.host import read_cpu_times, steal_pct
+from edge.host import format_host, read_cpu_times, steal_pct
 from edge.mocap.bvh_write import BvhWriter
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
 from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
@@ -343,19 +343,6 @@ def write_preview(
                     (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
     cv2.imwrite(str(path), img)
     return path
-
-
-def format_host(host: dict | None) -> str:
-    """The host's share of the latency: the CPU a step took, and the time the hypervisor stole."""
-    if host is None:
-        return "host: n/a"
-    cpu = host["step_cpu_ms"]
-    line = f"host: a step took p50 {cpu['p50']:.2f} ms, p99 {cpu['p99']:.2f} ms of CPU"
-    if host["steal_pct"] is not None:
-        line += f"; {host['steal_pct']:.1f} % of the CPUs' time stolen by the hypervisor"
-        if host["steal_pct_tick_cpu"] is not None:
-            line += f" ({host['steal_pct_tick_cpu']:.1f} % of the tick CPU's)"
-    return line
 
 
 def format_summary(result: dict) -> str:

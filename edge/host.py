@@ -1,8 +1,9 @@
 """How much of the CPUs the host left us: the steal time of a virtual machine, from /proc/stat (Linux).
 
 A latency figure means little without it. On a shared VM the hypervisor runs other guests on our CPUs
-("steal"), and every tick of the pipeline then takes longer on the CPU as well as off it. `sipose demo` and
-`sipose bench` report it beside the latency:
+("steal"): a tick it takes the CPU from waits off it. A busy host also leaves our caches cold, which shows as
+the CPU time a tick's step takes (3 ms live against 0.76 ms back to back on this project's 2-core VM).
+`sipose demo` and `sipose bench` report both beside the latency (`format_host`):
 
     before = read_cpu_times()
     ...the session...
@@ -52,3 +53,16 @@ def steal_pct(before: CpuTimes, after: CpuTimes) -> dict[str, float]:
         if elapsed > 0:
             out[name] = 100.0 * (steal_after - steal_before) / elapsed
     return out
+
+
+def format_host(host: dict | None) -> str:
+    """The host's share of the latency: the CPU a step took, and the time the hypervisor stole."""
+    if host is None:
+        return "host: n/a"
+    cpu = host["step_cpu_ms"]
+    line = f"host: a step took p50 {cpu['p50']:.2f} ms, p99 {cpu['p99']:.2f} ms of CPU"
+    if host["steal_pct"] is not None:
+        line += f"; {host['steal_pct']:.1f} % of the CPUs' time stolen by the hypervisor"
+        if host["steal_pct_tick_cpu"] is not None:
+            line += f" ({host['steal_pct_tick_cpu']:.1f} % of the tick CPU's)"
+    return line

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from edge.host import parse_cpu_times, read_cpu_times, steal_pct
+from edge.host import format_host, parse_cpu_times, read_cpu_times, steal_pct
 
 # Two readings of a 2-CPU guest's /proc/stat, 1 s apart (100 ticks per CPU): cpu1 lost 10 ticks to the host.
 BEFORE = """cpu  2000 70 350 3400 17 0 26 40 0 0
@@ -48,3 +48,15 @@ def test_this_machine_reads() -> None:
     assert len(first) >= 2 and len(first) <= cpus + 1
     os.sched_yield()
     assert all(0.0 <= v <= 100.0 for v in steal_pct(first, read_cpu_times()).values())
+
+
+def test_the_summary_line_says_what_it_has() -> None:
+    cpu = {"p50": 2.95, "p99": 3.87}
+    full = format_host({"step_cpu_ms": cpu, "steal_pct": 1.94, "steal_pct_tick_cpu": 2.2})
+    assert full == (
+        "host: a step took p50 2.95 ms, p99 3.87 ms of CPU; 1.9 % of the CPUs' time stolen by the hypervisor "
+        "(2.2 % of the tick CPU's)"
+    )
+    no_proc = format_host({"step_cpu_ms": cpu, "steal_pct": None, "steal_pct_tick_cpu": None})
+    assert no_proc == "host: a step took p50 2.95 ms, p99 3.87 ms of CPU"
+    assert format_host(None) == "host: n/a"
