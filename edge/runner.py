@@ -20,9 +20,11 @@ Used by `sipose demo` (simulated pods and camera) and `sipose run` (real devices
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -46,6 +48,10 @@ DEFAULT_LAG_S = 0.012
 # once poses stream (half a 60 Hz tick).
 COLLECT_MAX_BEHIND_S = 0.05
 LIVE_MAX_BEHIND_S = 0.5 / 60.0
+# tick_loop's warm-up (Pipeline.warm) is timed to end this long before the tick's inputs are due
+# (PodManager.inputs_due_s), by the longest of the last WARM_HISTORY warm-ups.
+WARM_MARGIN_S = 0.0003
+WARM_HISTORY = 16
 
 
 class TickCpuError(SiposeError):
@@ -107,6 +113,8 @@ class Tick:
 class TickLoopCounters:
     ticks: int = 0
     skipped: int = 0  # ticks dropped because the loop was more than max_behind_s late
+    warmed: int = 0  # warm-ups run before a tick (`warm`)
+    warm_overran: int = 0  # ...of which the tick's inputs were all in before it ended: it delayed the tick
 
 
 def tick_loop(
@@ -118,6 +126,7 @@ def tick_loop(
     max_behind_s: float | Callable[[], float] = COLLECT_MAX_BEHIND_S,
     counters: TickLoopCounters | None = None,
     stall_s: float = 0.1,
+    warm: Callable[[Tick], bool] | None = None,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
     `max_behind_s` past its deadline (t + lag_s) is skipped and counted: a live system drops ticks rather
@@ -126,9 +135,17 @@ def tick_loop(
     counts) and drops them once it streams poses (LIVE_MAX_BEHIND_S: a pose 50 ms late is worth less
     than the next one on time). After a stall (the consumer spent more than `stall_s` on one tick: the
     calibration's fit, a few hundred ms) every tick already past its deadline is skipped, so the pipeline
-    starts on a live tick instead of working through a backlog."""
+    starts on a live tick instead of working through a backlog.
+
+    `warm`: called with the tick before (its pods resampled again: that is tick maths too), True when it
+    warmed something (Pipeline.warm; False while there is no pipeline yet), timed to end
+    just before the tick's inputs are due (Pipeline.warm): the loop sleeps until the forecast of their
+    arrival (PodManager.inputs_due_s) less the longest recent warm-up and WARM_MARGIN_S. After a tick
+    that ended too late for that, the caches are warm anyway and the warm-up is left out."""
     counters = counters if counters is not None else TickLoopCounters()
     stalled = False
+    last: Tick | None = None
+    warm_s: deque[float] = deque([0.003], maxlen=WARM_HISTORY)  # the warm-ups' durations
     for index, t_s in enumerate(tick_times_s):
         late_s = time.monotonic() - (t_s + lag_s)
         limit_s = max_behind_s() if callable(max_behind_s) else max_behind_s
@@ -136,14 +153,30 @@ def tick_loop(
             counters.skipped += 1
             continue
         stalled = False
+        warm_end_s = None
+        if warm is not None and last is not None:
+            due_s = manager.inputs_due_s(t_s)
+            due_s = t_s if due_s is None else min(due_s, t_s + lag_s)
+            idle_s = due_s - max(warm_s) - WARM_MARGIN_S - time.monotonic()
+            if idle_s > 0:
+                time.sleep(idle_s)
+                warm0_s = time.monotonic()
+                if warm(dataclasses.replace(last, pods=manager.tick(last.t_s))):
+                    warm_end_s = time.monotonic()
+                    warm_s.append(warm_end_s - warm0_s)
+                    counters.warmed += 1
         manager.wait_for_samples_after(t_s, deadline_s=t_s + lag_s)  # early when all pods are in
         with TICK_PRIORITY.critical():  # the I/O threads wait (edge.priority); Pipeline.step goes on
             pods = manager.tick(t_s)
             keypoints, arrived_s = mailbox.for_tick(t_s, settings)
         counters.ticks += 1
         handed_s = time.monotonic()
-        yield Tick(index, t_s, pods, keypoints, arrived_s)
+        last = Tick(index, t_s, pods, keypoints, arrived_s)
+        yield last
         stalled = time.monotonic() - handed_s > stall_s
+        if warm_end_s is not None:
+            arrivals = [p.arrived_s for p in pods.values() if p.arrived_s is not None]
+            counters.warm_overran += bool(arrivals) and max(arrivals) < warm_end_s
 
 
 def hand_over_frame(detections, calibration, mailbox: KeypointMailbox, recorder=None) -> LiftedKeypoints:

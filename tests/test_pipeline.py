@@ -179,3 +179,55 @@ def test_keypoints_encoded_on_arrival_give_the_same_poses(model: FusionModel) ->
         np.testing.assert_array_equal(a.root_pos_m, b.root_pos_m)
     assert raw.counters == pre.counters
     assert 0 < raw.counters.camera_missing_ticks < 20 and raw.counters.camera_ticks > 10
+
+
+def test_warm_ups_leave_the_poses_alone(model: FusionModel) -> None:
+    """Pipeline.warm between the ticks (edge.runner.tick_loop's warm-up): the same poses, counters and sink
+    traffic as without, bit for bit; it runs the same network (one onnxruntime session) with a state of its
+    own, outside the tick's critical section (edge.priority)."""
+    from edge.priority import TICK_PRIORITY
+
+    in_critical: list[bool] = []
+
+    class Probe(FusionModel):  # the real model, noting where each step ran
+        def step(self, x: np.ndarray) -> np.ndarray:
+            in_critical.append(TICK_PRIORITY.in_critical)
+            return super().step(x)
+
+        def twin(self) -> FusionModel:
+            return Probe(self.session, self.meta, self.onnx_path, self.precision)
+
+    probe = Probe(model.session, model.meta, model.onnx_path, model.precision)
+    rng = np.random.default_rng(5)
+    tick_times = [30.0 + k / 60 for k in range(30)]
+    pods = [ticks(t, t) for t in tick_times]
+    for tick in pods:
+        for sample in tick.values():
+            sample.resampled.acc_world_mps2[:] = rng.normal(0, 1, (1, 3))
+    kps = [keypoints(t) for t in tick_times]
+
+    class Sink:
+        def __init__(self) -> None:
+            self.seqs: list[int] = []
+
+        def send(self, frame) -> None:
+            self.seqs.append(frame.seq)
+
+    plain = Pipeline(calibration(), FusionPipeline(model, MEAN_BODY), PipelineSettings(), [Sink()])
+    warmed = Pipeline(calibration(), FusionPipeline(probe, MEAN_BODY), PipelineSettings(), [Sink()])
+    plain.fusion.reset()
+    warmed.fusion.reset()
+    for k, (t, p, kp) in enumerate(zip(tick_times, pods, kps, strict=True)):
+        if k:  # the tick before, as tick_loop does, and once more on other inputs
+            warmed.warm(tick_times[k - 1], pods[k - 1], kps[k - 1], tick_times[k - 1])
+            warmed.warm(t, pods[(k * 7) % 30], None)
+        a, b = plain.step(t, p, kp, t), warmed.step(t, p, kp, t)
+        np.testing.assert_array_equal(a.rot_local, b.rot_local)
+        np.testing.assert_array_equal(a.root_pos_m, b.root_pos_m)
+        np.testing.assert_array_equal(a.root_vel_mps, b.root_vel_mps)
+        assert (a.seq, a.flags, a.confidence) == (b.seq, b.flags, b.confidence)
+    assert plain.counters == warmed.counters
+    assert plain.sinks[0].seqs == warmed.sinks[0].seqs == list(range(30))
+    assert warmed._shadow is not None and warmed._shadow.fusion.model.session is model.session
+    # 30 steps inside the critical section, 2 x 29 warm-ups outside it
+    assert in_critical.count(True) == 30 and in_critical.count(False) == 58

@@ -6,6 +6,8 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
+
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.protocol import BodyLocation
 from edge.pods.simulator import SimPod
@@ -85,3 +87,57 @@ def test_after_a_stall_the_tick_loop_resumes_on_a_live_tick() -> None:
     t_after = dict(handed)[after]
     assert t_after <= times[after] + DEFAULT_LAG_S + 0.005  # live: its deadline not passed, not a backlog
     assert counters.ticks + counters.skipped == 60
+
+
+def test_the_tick_loop_warms_with_the_tick_before_just_ahead_of_the_inputs() -> None:
+    """Two real pod-sims at 200 Hz: before each tick, tick_loop hands `warm` the tick before, its pods
+    resampled again (the same values), timed from the forecast of the inputs' arrival
+    (PodManager.inputs_due_s): after the tick's time less the longest warm-up, and mostly over before the
+    last pod sample of the tick came in. A warm-up that warmed nothing (False) is not counted."""
+    from edge.pipeline import KeypointMailbox, PipelineSettings
+    from edge.runner import TickLoopCounters, tick_loop
+
+    pods = [SimPod(f"535000000000009{i}", location, port=0).start()
+            for i, location in enumerate((BodyLocation.PELVIS, BodyLocation.HEAD))]  # fmt: skip
+    warm_s = 0.002  # each warm-up's work
+    warms: list[tuple[float, float, object]] = []  # (start, end, tick)
+    handed = []
+    try:
+        with PodManager(ManagerSettings(urls=tuple(p.url for p in pods), scan_usb=False)) as manager:
+            assert manager.wait_for_pods(2, timeout_s=5.0)
+            time.sleep(0.3)
+
+            def warm(tick) -> bool:
+                t0 = time.monotonic()
+                if tick.index < 3:
+                    return False
+                time.sleep(warm_s)
+                warms.append((t0, time.monotonic(), tick))
+                return True
+
+            counters = TickLoopCounters()
+            times = [time.monotonic() + 0.1 + k / 60 for k in range(60)]
+            for tick in tick_loop(manager, KeypointMailbox(), times, PipelineSettings(), counters=counters,
+                                  warm=warm):  # fmt: skip
+                handed.append(tick)
+    finally:
+        for pod in pods:
+            pod.stop()
+    by_index = {tick.index: tick for tick in handed}
+    assert counters.warmed == len(warms) >= 40 and 0 <= counters.warm_overran <= counters.warmed
+    ahead = 0
+    for start_s, end_s, before in warms:
+        nxt = by_index.get(before.index + 1)
+        if nxt is None:
+            continue
+        handed_before = by_index[before.index].pods
+        assert before.t_s == by_index[before.index].t_s and set(before.pods) == set(handed_before)
+        for location, sample in before.pods.items():  # resampled again: the same values
+            again, then = sample.resampled, handed_before[location].resampled
+            np.testing.assert_array_equal(again.quat_world_from_sensor, then.quat_world_from_sensor)
+            np.testing.assert_array_equal(again.acc_world_mps2, then.acc_world_mps2)
+        # not before the tick's time less the longest warm-up (3 ms to start with) and the margin
+        assert start_s >= nxt.t_s - 0.0035 - 0.001
+        arrived_s = max(s.arrived_s for s in nxt.pods.values())
+        ahead += end_s <= arrived_s
+    assert ahead >= 0.7 * len(warms)

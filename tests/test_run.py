@@ -29,6 +29,9 @@ def test_config_errors_are_clear(tmp_path: Path) -> None:
     bad.write_text('{"reference_s": 0.1}')
     with pytest.raises(cli_run.RunConfigError, match="reference_s"):
         cli_run.RunConfig.load(bad)
+    bad.write_text('{"warm_ticks": "yes"}')
+    with pytest.raises(cli_run.RunConfigError, match="warm_ticks must be true or false"):
+        cli_run.RunConfig.load(bad)
     if len(os.sched_getaffinity(0)) >= 2:
         bad.write_text('{"tick_cpu": 4096}')
         with pytest.raises(cli_run.RunConfigError, match="tick_cpu"):
