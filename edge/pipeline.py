@@ -280,19 +280,19 @@ class Pipeline:
             seen = confidence >= TRUNK_CONF_SEEN
             self.counters.camera_ticks += int(seen)
             self.counters.camera_missing_ticks += int(not seen)
-            now_s = time.monotonic()
             pose = PoseFrame(
                 seq=self._seq,
                 t_pose_s=float(ticks_s[i]),
-                t_host_s=now_s,
+                t_host_s=time.monotonic(),  # stamped again once checked, below
                 rot_local=out.rot_local[k],
                 root_pos_m=root_pos_m[k],
                 root_vel_mps=root_vel_mps[k],
                 contact=np.asarray(out.contact_prob[k], dtype=np.float64),
                 confidence=confidence,
                 flags=PoseFlags.NONE if seen else PoseFlags.CAMERA_DROPOUT,
-                latency_ms=1e3 * (now_s - max(inputs_arrived[i])) if inputs_arrived[i] else 0.0,
             )
+            now_s = time.monotonic()
+            pose = pose.stamped(now_s, 1e3 * (now_s - max(inputs_arrived[i])) if inputs_arrived[i] else 0.0)
             self._seq += 1
             self.counters.poses += 1
             poses[i] = pose

@@ -180,6 +180,23 @@ def test_pose_frame_validates():
     assert PoseFrame(**{**fields, "flags": 0x8001}).flags == PoseFlags.CAMERA_DROPOUT
 
 
+def test_a_stamped_frame_changes_its_time_and_latency_only():
+    """The pipeline stamps a frame after its checks (PoseFrame.stamped): those two fields change, as floats,
+    the original stays as it was, and a non-finite stamp is refused."""
+    good = _frame(np.random.default_rng(6))
+    quat = good.quat_local_wxyz()
+    stamped = good.stamped(np.float64(2000.25), 3)
+    assert (stamped.t_host_s, stamped.latency_ms) == (2000.25, 3.0) and type(stamped.latency_ms) is float
+    assert (good.t_host_s, good.latency_ms) != (2000.25, 3.0)
+    for name in good.__dataclass_fields__:
+        if name not in ("t_host_s", "latency_ms"):
+            assert np.array_equal(getattr(stamped, name), getattr(good, name)), name
+    assert stamped.quat_local_wxyz() is quat
+    for bad in (np.nan, np.inf):
+        with pytest.raises(OutputError, match="latency_ms must be finite"):
+            good.stamped(1.0, bad)
+
+
 @pytest.mark.parametrize("encoding", ["binary", "json"])
 def test_sender_reaches_a_real_socket(encoding):
     rng = np.random.default_rng(7)

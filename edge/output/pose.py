@@ -10,6 +10,7 @@ was sampled, on the pipeline (pod) clock; `t_host_s` when the frame was produced
 
 from __future__ import annotations
 
+import copy
 import enum
 import math
 from dataclasses import dataclass
@@ -70,6 +71,18 @@ class PoseFrame:
         object.__setattr__(self, "root_vel_mps", _array("root_vel_mps", self.root_vel_mps, (3,)))
         object.__setattr__(self, "contact", _array("contact", self.contact, (2,)))
         object.__setattr__(self, "flags", PoseFlags(int(self.flags)) & KNOWN_FLAGS)
+
+    def stamped(self, t_host_s: float, latency_ms: float) -> PoseFrame:
+        """This frame with its production time and latency set, the rest as it is (not checked again): the
+        pipeline stamps a frame once it is built and checked, so that its latency includes the checks
+        (0.1-0.2 ms of a live tick)."""
+        frame = copy.copy(self)
+        for name, value in (("t_host_s", t_host_s), ("latency_ms", latency_ms)):
+            number = float(value)
+            if not math.isfinite(number):
+                raise OutputError(f"{name} must be finite, got {number}")
+            object.__setattr__(frame, name, number)
+        return frame
 
     @property
     def camera_dropout(self) -> bool:
