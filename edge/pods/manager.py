@@ -225,7 +225,7 @@ class _Ring:
 
     def arrival_after_s(self, t_s: float, last_n: int = 16) -> float | None:
         """When the first sample at or after host time `t_s` arrives (t_receive_s): the real one when it is
-        in, else a forecast from the newest `last_n` samples: the next sample time on their mean period plus
+        in, else a forecast from the newest `last_n` samples: the next sample time on their median period plus
         their shortest transport delay (an early forecast: edge.runner's warm-up must end before it). None
         with fewer than 3 samples or times that are not strictly increasing."""
         n = min(self.count, last_n)
@@ -235,7 +235,7 @@ class _Ring:
         t, received = self.t_host_s[rows], self.t_receive_s[rows]
         if t[-1] >= t_s:
             return float(received[np.searchsorted(t, t_s)])
-        period_s = (t[-1] - t[0]) / (n - 1)
+        period_s = float(np.median(np.diff(t)))  # the median: a gap (a dropped link) among them is no period
         t_next_s = t[-1] + np.ceil((t_s - t[-1]) / period_s - 1e-9) * period_s  # (a tick on a sample time)
         return float(t_next_s + np.min(received - t))
 
@@ -323,6 +323,7 @@ class PodManager:
         self._pods_lock = threading.Lock()
         self._new_sample = threading.Condition()  # notified by samples at or after _waiting_for_s
         self._waiting_for_s = float("inf")
+        self._notified = 0  # how many such samples came in (wait_for_samples_after)
         self._links: dict[str, threading.Thread] = {}  # url -> its reader thread
         self._stop = threading.Event()
         self._scanner: threading.Thread | None = None
@@ -512,29 +513,36 @@ class PodManager:
 
     def wait_for_samples_after(self, t_host_s: float, deadline_s: float) -> bool:
         """Block until every connected, located pod has a sample at or after `t_host_s` (True), or until
-        the host time `deadline_s` (False): a tick is processed the moment its inputs are in."""
-        while True:
-            with self._pods_lock:
-                states = [st for st in self._pods.values() if st.connected]
-            pending = False
-            for state in states:
-                if self._location(state) is BodyLocation.UNASSIGNED:
-                    continue
-                with state.lock:
-                    last = state.ring.last_t_host_s()
-                if last is None or last < t_host_s:
-                    pending = True
-                    break
-            if not pending:
-                self._waiting_for_s = float("inf")
-                return True
-            remaining_s = deadline_s - time.monotonic()
-            if remaining_s <= 0:
-                self._waiting_for_s = float("inf")
-                return False
-            with self._new_sample:
-                self._waiting_for_s = t_host_s
-                self._new_sample.wait(timeout=min(remaining_s, 0.002))
+        the host time `deadline_s` (False): a tick is processed the moment its inputs are in.
+
+        No wake-up is lost between a look at the rings and the wait: the time waited for is set before the
+        first look, and a sample at or after it counts `_notified` up, which the wait checks first."""
+        self._waiting_for_s = t_host_s
+        try:
+            while True:
+                with self._new_sample:
+                    notified = self._notified
+                with self._pods_lock:
+                    states = [st for st in self._pods.values() if st.connected]
+                pending = False
+                for state in states:
+                    if self._location(state) is BodyLocation.UNASSIGNED:
+                        continue
+                    with state.lock:
+                        last = state.ring.last_t_host_s()
+                    if last is None or last < t_host_s:
+                        pending = True
+                        break
+                if not pending:
+                    return True
+                remaining_s = deadline_s - time.monotonic()
+                if remaining_s <= 0:
+                    return False
+                with self._new_sample:
+                    if self._notified == notified:  # nothing came in since the look
+                        self._new_sample.wait(timeout=min(remaining_s, 0.002))
+        finally:
+            self._waiting_for_s = float("inf")
 
     def tick(self, t_host_s: float, recent_s: float = 0.1) -> dict[BodyLocation, TickSample]:
         """Every located pod resampled at one host time, from its newest `recent_s` of samples only (the
@@ -711,6 +719,7 @@ class PodManager:
         state.counts.samples += 1
         if t_host_s >= self._waiting_for_s:  # only wake the tick thread for what it waits on
             with self._new_sample:
+                self._notified += 1
                 self._new_sample.notify_all()
         if state.reboot_pending is not None and state.clock.span_s >= REBOOT_GAP_FIT_S:
             self._settle_reboot_gap(state)
