@@ -59,7 +59,9 @@ class BenchSettings:
     condition: str = "stereo"
     seed: int = 0
     torch: bool = True  # time torch eager when importable
-    latency_seconds: float = 6.0  # seconds of the demo session whose end-to-end latency is measured; 0: skip
+    # seconds of the demo session whose latency is measured (0: skip); 12, the whole clip: some 830 poses, so
+    # that p99 is the 9th slowest, not the 4th
+    latency_seconds: float = 12.0
 
     def __post_init__(self) -> None:
         if self.n_steps < 1 or self.n_warmup < 0:
