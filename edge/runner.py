@@ -8,6 +8,14 @@
   the recorder process, the simulators) runs on the other CPUs, and the tick thread alone on the last one:
   on this 2-core machine the demo's latency p99 was 6-8 ms with the tick thread sharing both CPUs and
   3.3-6.2 ms pinned (back-to-back runs of the same code).
+- The warm-up (`tick_loop`'s `warm`, Pipeline.warm): idle between 60 Hz ticks, the CPU's caches lose
+  the tick's code and the network's weights; a step after 16 ms asleep took 2.2-2.5 ms of CPU against
+  1.1 ms back to back on this VM. So just before a tick's pod samples are due, the loop re-runs the tick
+  before on a shadow pipeline (the same onnxruntime session, its own state); the tick then runs warm.
+  Ten interleaved pairs of demo runs (recorder on, as `sipose bench`), with and without: p50 lower in all
+  ten (mean 2.2 against 2.6 ms), p99 lower in six (median 3.5 against 4.2 ms, mean 3.8 against 4.1),
+  higher in two of the three pairs run while the VM was slowest, where the warm caches did not last until
+  the tick. It costs the tick CPU about one more step per tick (`warm_ticks` turns it off).
 - `hand_over_frame`: the camera thread's job, one frame's detections into the KeypointMailbox.
 - `CalibrationCollector`: the appliance needs no screen. From switch-on it keeps every tick's pod samples
   (in the pods' own worlds) and lifted keypoints; the T-pose detector watches the keypoints, and when it
@@ -137,11 +145,11 @@ def tick_loop(
     calibration's fit, a few hundred ms) every tick already past its deadline is skipped, so the pipeline
     starts on a live tick instead of working through a backlog.
 
-    `warm`: called with the tick before (its pods resampled again: that is tick maths too), True when it
-    warmed something (Pipeline.warm; False while there is no pipeline yet), timed to end
-    just before the tick's inputs are due (Pipeline.warm): the loop sleeps until the forecast of their
-    arrival (PodManager.inputs_due_s) less the longest recent warm-up and WARM_MARGIN_S. After a tick
-    that ended too late for that, the caches are warm anyway and the warm-up is left out."""
+    `warm` (Pipeline.warm): called with the tick before, its pods resampled again (that is tick maths
+    too), so that it ends just before this tick's pod samples are due: the loop sleeps until the forecast
+    of their arrival (PodManager.inputs_due_s) less the longest recent warm-up and WARM_MARGIN_S. It
+    returns whether it warmed anything (False while there is no pipeline yet). After a tick that ended too
+    late for a warm-up the caches are warm anyway, and there is none."""
     counters = counters if counters is not None else TickLoopCounters()
     stalled = False
     last: Tick | None = None
