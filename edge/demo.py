@@ -42,7 +42,6 @@ from edge.runner import (
     DEFAULT_LAG_S,
     LIVE_MAX_BEHIND_S,
     CalibrationCollector,
-    Tick,
     TickCpu,
     TickLoopCounters,
     hand_over_frame,
@@ -203,19 +202,13 @@ def _capture(
     step_cpu_ms = []  # the tick thread's CPU time per pipeline step: what the host's load does to a tick
     udp = UdpPoseSender(udp_address)
 
-    def warm(tick: Tick) -> bool:  # edge.runner.tick_loop: the caches warmed before each tick
-        if pipeline is None:
-            return False
-        pipeline.warm(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
-        return True
-
     cpus.pin_tick_thread()
     cpu_times_before = read_cpu_times()
     try:
         loop = tick_loop(
             manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips,
             max_behind_s=lambda: COLLECT_MAX_BEHIND_S if pipeline is None else LIVE_MAX_BEHIND_S,
-            warm=warm if warm_ticks else None,
+            warm=(lambda: pipeline) if warm_ticks else None,  # the caches warmed before each tick
         )  # fmt: skip
         for tick in loop:
             if pipeline is None:

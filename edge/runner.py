@@ -28,7 +28,6 @@ Used by `sipose demo` (simulated pods and camera) and `sipose run` (real devices
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import threading
 import time
@@ -44,7 +43,7 @@ from edge.calibration.session import Capture, SessionResult, calibrate_capture
 from edge.calibration.tpose import TPoseDetector, TPoseState, TPoseStatus
 from edge.errors import SiposeError
 from edge.perception.stage import LiftedKeypoints, lift_detections
-from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings, with_network_inputs
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings, with_network_inputs
 from edge.pods.manager import PodManager, TickSample
 from edge.pods.protocol import BodyLocation
 from edge.priority import TICK_PRIORITY
@@ -134,7 +133,7 @@ def tick_loop(
     max_behind_s: float | Callable[[], float] = COLLECT_MAX_BEHIND_S,
     counters: TickLoopCounters | None = None,
     stall_s: float = 0.1,
-    warm: Callable[[Tick], bool] | None = None,
+    warm: Callable[[], Pipeline | None] | None = None,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
     `max_behind_s` past its deadline (t + lag_s) is skipped and counted: a live system drops ticks rather
@@ -145,11 +144,11 @@ def tick_loop(
     calibration's fit, a few hundred ms) every tick already past its deadline is skipped, so the pipeline
     starts on a live tick instead of working through a backlog.
 
-    `warm` (Pipeline.warm): called with the tick before, its pods resampled again (that is tick maths
-    too), so that it ends just before this tick's pod samples are due: the loop sleeps until the forecast
-    of their arrival (PodManager.inputs_due_s) less the longest recent warm-up and WARM_MARGIN_S. It
-    returns whether it warmed anything (False while there is no pipeline yet). After a tick that ended too
-    late for a warm-up the caches are warm anyway, and there is none."""
+    `warm`: asked before each tick for the pipeline to warm (None while there is none yet), whose
+    Pipeline.warm the loop then runs on the tick before, its pods resampled again (that is tick maths too),
+    so that it ends just before this tick's pod samples are due: the loop sleeps until the forecast of their
+    arrival (PodManager.inputs_due_s) less the longest recent warm-up and WARM_MARGIN_S. After a tick that
+    ended too late for a warm-up the caches are warm anyway, and there is none."""
     counters = counters if counters is not None else TickLoopCounters()
     stalled = False
     last: Tick | None = None
@@ -162,17 +161,17 @@ def tick_loop(
             continue
         stalled = False
         warm_end_s = None
-        if warm is not None and last is not None:
+        if warm is not None and last is not None and (pipeline := warm()) is not None:
             due_s = manager.inputs_due_s(t_s)
             due_s = t_s if due_s is None else min(due_s, t_s + lag_s)
             idle_s = due_s - max(warm_s) - WARM_MARGIN_S - time.monotonic()
             if idle_s > 0:
                 time.sleep(idle_s)
                 warm0_s = time.monotonic()
-                if warm(dataclasses.replace(last, pods=manager.tick(last.t_s))):
-                    warm_end_s = time.monotonic()
-                    warm_s.append(warm_end_s - warm0_s)
-                    counters.warmed += 1
+                pipeline.warm(last.t_s, manager.tick(last.t_s), last.keypoints, last.keypoints_arrived_s)
+                warm_end_s = time.monotonic()
+                warm_s.append(warm_end_s - warm0_s)
+                counters.warmed += 1
         manager.wait_for_samples_after(t_s, deadline_s=t_s + lag_s)  # early when all pods are in
         with TICK_PRIORITY.critical():  # the I/O threads wait (edge.priority); Pipeline.step goes on
             pods = manager.tick(t_s)

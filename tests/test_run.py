@@ -82,6 +82,9 @@ def test_run_calibrates_itself_and_streams(tmp_path: Path, monkeypatch: pytest.M
         result = cli_run.run(config, threading.Event())
     assert result["calibrated"], result
     assert result["pipeline"]["poses"] > 100 and result["camera_frames"] >= 0.9 * kit.n_keypoint_frames
+    # the caches were warmed before the ticks once the pipeline ran (warm_ticks, on by default)
+    assert 0.5 * result["pipeline"]["poses"] <= result["ticks_warmed"] <= result["pipeline"]["poses"]
+    assert 0 <= result["warm_overran"] <= result["ticks_warmed"]
     assert (tmp_path / "state" / "calibrations" / "sim.json").is_file()
     datagrams = 0
     try:

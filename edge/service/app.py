@@ -315,15 +315,9 @@ def _run_service(
             def max_behind_s() -> float:  # every tick of the T-pose counts; once streaming, fresh ones
                 return COLLECT_MAX_BEHIND_S if pipeline is None else LIVE_MAX_BEHIND_S
 
-            def warm(tick) -> bool:  # the caches warmed before each tick (edge.runner.tick_loop)
-                if pipeline is None:
-                    return False
-                pipeline.warm(tick.t_s, tick.pods, tick.keypoints, tick.keypoints_arrived_s)
-                return True
-
             loop = tick_loop(
                 manager, mailbox, tick_times(), settings, max_behind_s=max_behind_s, counters=counters,
-                warm=warm if config.warm_ticks else None,
+                warm=(lambda: pipeline) if config.warm_ticks else None,  # caches warmed before each tick
             )  # fmt: skip
             for tick in loop:
                 watchdog.beat()
