@@ -494,16 +494,18 @@ class PodManager:
             out[location] = resample(self.history(serial).series, t_host_s, self.settings.max_gap_s)
         return out
 
+    def _awaited(self) -> list[_PodState]:
+        """The pods a tick waits for: connected and located."""
+        with self._pods_lock:
+            states = [st for st in self._pods.values() if st.connected]
+        return [st for st in states if self._location(st) is not BodyLocation.UNASSIGNED]
+
     def inputs_due_s(self, t_host_s: float) -> float | None:
         """When every connected, located pod's first sample at or after `t_host_s` will have arrived (host
         clock; _Ring.arrival_after_s): when a tick at `t_host_s` can start. None while a pod has too few
         samples for a forecast."""
-        with self._pods_lock:
-            states = [st for st in self._pods.values() if st.connected]
         due_s = None
-        for state in states:
-            if self._location(state) is BodyLocation.UNASSIGNED:
-                continue
+        for state in self._awaited():
             with state.lock:
                 arrival_s = state.ring.arrival_after_s(t_host_s)
             if arrival_s is None:
@@ -522,12 +524,8 @@ class PodManager:
             while True:
                 with self._new_sample:
                     notified = self._notified
-                with self._pods_lock:
-                    states = [st for st in self._pods.values() if st.connected]
                 pending = False
-                for state in states:
-                    if self._location(state) is BodyLocation.UNASSIGNED:
-                        continue
+                for state in self._awaited():
                     with state.lock:
                         last = state.ring.last_t_host_s()
                     if last is None or last < t_host_s:
