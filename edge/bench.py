@@ -16,11 +16,9 @@ Report (JSON):
   last pod sample after the tick, or its keypoints) to its pose handed to the sinks: a `sipose demo` session
   (six pod-sim processes, the simulated camera, the pod manager, calibration, the int8 model, the tracker,
   the UDP stream, the recorder in its own process) of `latency_seconds`.
-  With it, "warm_ups": {"count", "overran"} (the caches warmed before a tick, edge.runner.tick_loop, and how
-  many of those ended after the tick's inputs were in), and "host": the tick thread's CPU time per step
-  ("step_cpu_ms": {"p50", "p99"}) and the share of the CPUs' time the hypervisor stole during the session
-  ("steal_pct", "steal_pct_tick_cpu"; edge.host): on a shared VM these say how loaded the host was, which
-  moves the latency more than any code change.
+  With it, "host": the tick thread's CPU time per step ("step_cpu_ms": {"p50", "p99"}) and the share of
+  the CPUs' time the hypervisor stole during the session ("steal_pct", "steal_pct_tick_cpu"; edge.host):
+  on a shared VM these say how loaded the host was, which moves the latency more than any code change.
 - replay: {"speed_x", "recorded_s", "wall_s", "poses"}: `sipose replay` of that session's recording (times
   real time: the recording's span over the replay's wall time, reading and writing included).
 - peak_rss_mb: the process's peak resident memory (resource.getrusage) BEFORE torch is imported, i.e. what
@@ -208,7 +206,7 @@ def run_bench(settings: BenchSettings = BenchSettings()) -> dict:
             done = replay_recording(source, Path(tmp) / "replay.mcap", model=settings.model_name,
                                     model_dir=settings.model_dir)  # fmt: skip
         latency = demo["latency_ms"] | {"frames": demo["frames"], "ticks_skipped": demo["ticks_skipped"],
-                                        "warm_ups": demo["warm_ups"], "host": demo["host"]}  # fmt: skip
+                                        "host": demo["host"]}  # fmt: skip
         replay = {"speed_x": done.speed_x, "recorded_s": done.recorded_seconds, "wall_s": done.wall_seconds,
                   "poses": done.poses}  # fmt: skip
 

@@ -72,11 +72,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(f"pipeline: {report['pipeline_fps']:.0f} frames/s; peak RSS {report['peak_rss_mb']:.0f} MB")
     if report["latency_ms"] is not None:
         lat = report["latency_ms"]
-        warm = lat["warm_ups"]
-        print(
-            f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
-            f"(caches warmed before {warm['count']} of {lat['frames']} poses, {warm['overran']} late)"
-        )
+        print(f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
         print(format_host(lat["host"]))
     if report.get("replay") is not None:
         rep = report["replay"]

@@ -19,10 +19,6 @@ def register(groups: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         "--record", action="store_true",
         help="also record every raw input and pose as MCAP in OUT/recordings (sipose replay / export)",
     )  # fmt: skip
-    p.add_argument(
-        "--no-warm", action="store_true",
-        help="do not warm the caches before each tick (edge.runner.tick_loop), to see what it saves",
-    )  # fmt: skip
     p.set_defaults(func=cmd_demo)
 
 
@@ -33,7 +29,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not 4.0 <= args.seconds <= 12.0:
         raise CliError(f"--seconds {args.seconds}: the bundled clip gives 4 to 12 s")
     args.out.mkdir(parents=True, exist_ok=True)
-    result = run_demo(args.out, args.seconds, udp_address=args.udp, record=args.record,
-                      warm_ticks=not args.no_warm)  # fmt: skip
+    result = run_demo(args.out, args.seconds, udp_address=args.udp, record=args.record)
     print(format_summary(result))
     return 0

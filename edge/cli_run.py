@@ -13,10 +13,8 @@ Config (JSON; every key optional, defaults below):
      "vmc": null,                          VMC/OSC address, e.g. "127.0.0.1:39539"; null = off
      "model": "sipose_fusion",             fusion model name (edge.paths.model_dir())
      "seconds": null,                      stop after this long (null: until SIGINT/SIGTERM)
-     "tick_cpu": "auto",                   the capture loop's own CPU, everything else on the others
+     "tick_cpu": "auto"}                   the capture loop's own CPU, everything else on the others
                                            (edge.runner.TickCpu): "auto" = the last one, a number, null = off
-     "warm_ticks": true}                   warm the caches before each tick (edge.runner.tick_loop): about a
-                                           step's CPU time more per tick on the tick CPU, for a lower latency
 
 Flow: wait for the six located pods; the pods lie flat for `reference_s`; strap them on and hold a T-pose
 in view of the camera; the T-pose detector calibrates (edge.runner); then every tick runs the pipeline
@@ -55,7 +53,6 @@ class RunConfig:
     model: str = "sipose_fusion"
     seconds: float | None = None
     tick_cpu: int | str | None = "auto"  # the tick loop's own CPU (edge.runner.TickCpu); null: no pinning
-    warm_ticks: bool = True  # warm the caches before each tick (edge.runner.tick_loop)
 
     @classmethod
     def load(cls, path: Path) -> RunConfig:
@@ -74,8 +71,6 @@ class RunConfig:
             raise RunConfigError(f"{path}: reference_s must be > 0.5 s, got {config.reference_s!r}")
         if set(config.pods) - {"urls", "scan_usb"}:
             raise RunConfigError(f"{path}: pods takes 'urls' and 'scan_usb', got {sorted(config.pods)}")
-        if not isinstance(config.warm_ticks, bool):
-            raise RunConfigError(f"{path}: warm_ticks must be true or false, got {config.warm_ticks!r}")
         from edge.runner import TickCpu, TickCpuError
 
         try:

@@ -113,7 +113,6 @@ def run_demo(
     model_dir: Path | None = None,
     record: bool = False,
     tick_cpu: int | str | None = "auto",
-    warm_ticks: bool = True,
 ) -> dict:
     from edge.eval.fusion_methods import FUSION_MODEL_NAME
     from edge.fusion.inference import FusionModel, FusionModelError
@@ -158,7 +157,7 @@ def run_demo(
                     raise DemoError("the simulated pods did not attach within 6 s")
                 camera.start()
                 result = _capture(
-                    manager, mailbox, scene, boot_s, model, out_dir, udp_address, recorder, cpus, warm_ticks
+                    manager, mailbox, scene, boot_s, model, out_dir, udp_address, recorder, cpus
                 )
                 stats = manager.stats()
         finally:
@@ -190,7 +189,6 @@ def _capture(
     udp_address: str,
     recorder,
     cpus: TickCpu,
-    warm_ticks: bool,
 ) -> dict:
     """Tick at the camera frames: calibrate on the T-pose (edge.runner), then run the pipeline."""
     ref0_s, ref1_s = scene.window("reference")
@@ -201,14 +199,12 @@ def _capture(
     est_rot, est_root, est_frame, latency_ms = [], [], [], []
     step_cpu_ms = []  # the tick thread's CPU time per pipeline step: what the host's load does to a tick
     udp = UdpPoseSender(udp_address)
-
     cpus.pin_tick_thread()
     cpu_times_before = read_cpu_times()
     try:
         loop = tick_loop(
             manager, mailbox, boot_s + scene.t_s, PIPELINE_SETTINGS, RESAMPLE_LAG_S, counters=skips,
             max_behind_s=lambda: COLLECT_MAX_BEHIND_S if pipeline is None else LIVE_MAX_BEHIND_S,
-            warm=(lambda: pipeline) if warm_ticks else None,  # the caches warmed before each tick
         )  # fmt: skip
         for tick in loop:
             if pipeline is None:
@@ -252,7 +248,6 @@ def _capture(
     result = _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
     result["ticks_skipped"] = skips.skipped  # behind real time (the calibration's fit, a busy CPU)
     result["tick_cpu"] = cpus.cpu
-    result["warm_ups"] = {"count": skips.warmed, "overran": skips.warm_overran}
     result["host"] = {
         # None without /proc/stat; the tick CPU's is None when the tick loop is not pinned
         "steal_pct": steal.get("all"),
@@ -350,12 +345,6 @@ def write_preview(
     return path
 
 
-def _format_warm_ups(warm_ups: dict | None, frames: int) -> str:
-    if not warm_ups or not warm_ups["count"]:
-        return "; caches not warmed"
-    return f"; caches warmed before {warm_ups['count']} of {frames} poses ({warm_ups['overran']} late)"
-
-
 def format_summary(result: dict) -> str:
     acc, lat, cal = result["accuracy"], result["latency_ms"], result["calibration"]
     te_cam = acc["te_cm_camera"]
@@ -368,8 +357,7 @@ def format_summary(result: dict) -> str:
         f"frames: {result['frames']} poses, {result['camera_dropout_frames_carried']} carried through the "
         "camera dropout",
         f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms"
-        + (f" (tick loop on CPU {result['tick_cpu']} alone)" if result.get("tick_cpu") is not None else "")
-        + _format_warm_ups(result.get("warm_ups"), result["frames"]),
+        + (f" (tick loop on CPU {result['tick_cpu']} alone)" if result.get("tick_cpu") is not None else ""),
         format_host(result.get("host")),
         f"accuracy: JPE {acc['jpe_mm']:.1f} mm, SIP {acc['sip_deg']:.1f} deg, "
         f"angle {acc['angle_deg']:.1f} deg, "

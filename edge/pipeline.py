@@ -135,7 +135,6 @@ class Pipeline:
     _last_acc: np.ndarray = field(default_factory=lambda: np.zeros((len(SITE_LOCATIONS), 3)))
     _ready: bool = False  # every site has had a valid sample
     _seq: int = 0
-    _shadow: Pipeline | None = None  # warm()'s
 
     @property
     def shape(self) -> BodyShape:
@@ -174,22 +173,6 @@ class Pipeline:
     ) -> PoseFrame | None:
         """One tick at host time `t_tick_s`: the pods resampled there, the newest keypoints (or None)."""
         return self.step_many([t_tick_s], [pods], [keypoints], [keypoints_arrived_s])[0]
-
-    def warm(
-        self,
-        t_tick_s: float,
-        pods: dict[BodyLocation, TickSample],
-        keypoints: LiftedKeypoints | None = None,
-        keypoints_arrived_s: float | None = None,
-    ) -> None:
-        """Bring a tick's code and the network's weights back into the CPU's caches, just before the next
-        tick's inputs are due (edge.runner.tick_loop): `step`'s maths on a tick already done, run on a
-        shadow pipeline (the same network and calibration, its own state, no sinks) outside the critical
-        section, the result thrown away. Why: after 16 ms idle a step took 2-3x its back-to-back CPU time
-        on this machine (the caches refilled by everything else the host ran); see edge.runner."""
-        if self._shadow is None:
-            self._shadow = Pipeline(self.calibration, self.fusion.twin(), self.settings)
-        self._shadow._poses([t_tick_s], [pods], [keypoints], [keypoints_arrived_s])
 
     def step_many(
         self,

@@ -8,14 +8,6 @@
   the recorder process, the simulators) runs on the other CPUs, and the tick thread alone on the last one:
   on this 2-core machine the demo's latency p99 was 6-8 ms with the tick thread sharing both CPUs and
   3.3-6.2 ms pinned (back-to-back runs of the same code).
-- The warm-up (`tick_loop`'s `warm`, Pipeline.warm): idle between 60 Hz ticks, the CPU's caches lose
-  the tick's code and the network's weights; a step after 16 ms asleep took 2.2-2.5 ms of CPU against
-  1.1 ms back to back on this VM. So just before a tick's pod samples are due, the loop re-runs the tick
-  before on a shadow pipeline (the same onnxruntime session, its own state); the tick then runs warm.
-  Ten interleaved pairs of demo runs (recorder on, as `sipose bench`), with and without: p50 lower in all
-  ten (mean 2.2 against 2.6 ms), p99 lower in six (median 3.5 against 4.2 ms, mean 3.8 against 4.1),
-  higher in two of the three pairs run while the VM was slowest, where the warm caches did not last until
-  the tick. It costs the tick CPU about one more step per tick (`warm_ticks` turns it off).
 - `hand_over_frame`: the camera thread's job, one frame's detections into the KeypointMailbox.
 - `CalibrationCollector`: the appliance needs no screen. From switch-on it keeps every tick's pod samples
   (in the pods' own worlds) and lifted keypoints; the T-pose detector watches the keypoints, and when it
@@ -31,7 +23,6 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -43,7 +34,7 @@ from edge.calibration.session import Capture, SessionResult, calibrate_capture
 from edge.calibration.tpose import TPoseDetector, TPoseState, TPoseStatus
 from edge.errors import SiposeError
 from edge.perception.stage import LiftedKeypoints, lift_detections
-from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings, with_network_inputs
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings, with_network_inputs
 from edge.pods.manager import PodManager, TickSample
 from edge.pods.protocol import BodyLocation
 from edge.priority import TICK_PRIORITY
@@ -55,10 +46,6 @@ DEFAULT_LAG_S = 0.012
 # once poses stream (half a 60 Hz tick).
 COLLECT_MAX_BEHIND_S = 0.05
 LIVE_MAX_BEHIND_S = 0.5 / 60.0
-# tick_loop's warm-up (Pipeline.warm) is timed to end this long before the tick's inputs are due
-# (PodManager.inputs_due_s), by the longest of the last WARM_HISTORY warm-ups.
-WARM_MARGIN_S = 0.0003
-WARM_HISTORY = 16
 
 
 class TickCpuError(SiposeError):
@@ -120,8 +107,6 @@ class Tick:
 class TickLoopCounters:
     ticks: int = 0
     skipped: int = 0  # ticks dropped because the loop was more than max_behind_s late
-    warmed: int = 0  # warm-ups run before a tick (`warm`)
-    warm_overran: int = 0  # ...of which the tick's inputs were all in before it ended: it delayed the tick
 
 
 def tick_loop(
@@ -133,7 +118,6 @@ def tick_loop(
     max_behind_s: float | Callable[[], float] = COLLECT_MAX_BEHIND_S,
     counters: TickLoopCounters | None = None,
     stall_s: float = 0.1,
-    warm: Callable[[], Pipeline | None] | None = None,
 ) -> Iterator[Tick]:
     """One Tick per host time in `tick_times_s`, each handed out once its inputs are due. A tick more than
     `max_behind_s` past its deadline (t + lag_s) is skipped and counted: a live system drops ticks rather
@@ -142,17 +126,9 @@ def tick_loop(
     counts) and drops them once it streams poses (LIVE_MAX_BEHIND_S: a pose 50 ms late is worth less
     than the next one on time). After a stall (the consumer spent more than `stall_s` on one tick: the
     calibration's fit, a few hundred ms) every tick already past its deadline is skipped, so the pipeline
-    starts on a live tick instead of working through a backlog.
-
-    `warm`: asked before each tick for the pipeline to warm (None while there is none yet), whose
-    Pipeline.warm the loop then runs on the tick before, its pods resampled again (that is tick maths too),
-    so that it ends just before this tick's pod samples are due: the loop sleeps until the forecast of their
-    arrival (PodManager.inputs_due_s) less the longest recent warm-up and WARM_MARGIN_S. After a tick that
-    ended too late for a warm-up the caches are warm anyway, and there is none."""
+    starts on a live tick instead of working through a backlog."""
     counters = counters if counters is not None else TickLoopCounters()
     stalled = False
-    last: Tick | None = None
-    warm_s: deque[float] = deque([0.003], maxlen=WARM_HISTORY)  # the warm-ups' durations
     for index, t_s in enumerate(tick_times_s):
         late_s = time.monotonic() - (t_s + lag_s)
         limit_s = max_behind_s() if callable(max_behind_s) else max_behind_s
@@ -160,30 +136,14 @@ def tick_loop(
             counters.skipped += 1
             continue
         stalled = False
-        warm_end_s = None
-        if warm is not None and last is not None and (pipeline := warm()) is not None:
-            due_s = manager.inputs_due_s(t_s)
-            due_s = t_s if due_s is None else min(due_s, t_s + lag_s)
-            idle_s = due_s - max(warm_s) - WARM_MARGIN_S - time.monotonic()
-            if idle_s > 0:
-                time.sleep(idle_s)
-                warm0_s = time.monotonic()
-                pipeline.warm(last.t_s, manager.tick(last.t_s), last.keypoints, last.keypoints_arrived_s)
-                warm_end_s = time.monotonic()
-                warm_s.append(warm_end_s - warm0_s)
-                counters.warmed += 1
         manager.wait_for_samples_after(t_s, deadline_s=t_s + lag_s)  # early when all pods are in
         with TICK_PRIORITY.critical():  # the I/O threads wait (edge.priority); Pipeline.step goes on
             pods = manager.tick(t_s)
             keypoints, arrived_s = mailbox.for_tick(t_s, settings)
         counters.ticks += 1
         handed_s = time.monotonic()
-        last = Tick(index, t_s, pods, keypoints, arrived_s)
-        yield last
+        yield Tick(index, t_s, pods, keypoints, arrived_s)
         stalled = time.monotonic() - handed_s > stall_s
-        if warm_end_s is not None:
-            arrivals = [p.arrived_s for p in pods.values() if p.arrived_s is not None]
-            counters.warm_overran += bool(arrivals) and max(arrivals) < warm_end_s
 
 
 def hand_over_frame(detections, calibration, mailbox: KeypointMailbox, recorder=None) -> LiftedKeypoints:

@@ -55,12 +55,6 @@ def test_demo_runs_and_reports_honest_figures(tmp_path: Path) -> None:
     assert 0.0 <= host["steal_pct"] <= 100.0
     assert (host["steal_pct_tick_cpu"] is None) == (summary["tick_cpu"] is None)
     assert "host: a step took" in proc.stdout
-    # The caches were warmed before the ticks (edge.runner.tick_loop): before nearly every pose once the
-    # pipeline runs (not after a tick that ended late); a warm-up that ended after the inputs is counted.
-    warm_ups = summary["warm_ups"]
-    assert 0.5 * summary["frames"] <= warm_ups["count"] <= summary["frames"]
-    assert 0 <= warm_ups["overran"] <= warm_ups["count"]
-    assert f"caches warmed before {warm_ups['count']} of {summary['frames']} poses" in proc.stdout
 
     # Six pods; the one whose link dropped came back.
     pods = summary["pods"]

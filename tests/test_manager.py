@@ -469,36 +469,3 @@ def test_tick_bracket_matches_resample_on_the_recent_history() -> None:
                 np.testing.assert_allclose(quat, want.quat_world_from_sensor, atol=1e-12)
                 np.testing.assert_allclose(acc, want.acc_world_mps2, atol=1e-12)
                 np.testing.assert_allclose(gyr, want.gyr_sensor_rps, atol=1e-12)
-
-
-def test_arrival_forecast_of_the_first_sample_after_a_time() -> None:
-    """_Ring.arrival_after_s (what PodManager.inputs_due_s takes the max of): the real arrival once that
-    sample is in; before, the next sample time on the stream's period plus its shortest recent transport
-    delay, however far ahead; None with too few samples or right after a time went backwards."""
-    from edge.pods.manager import _Ring
-
-    rng = np.random.default_rng(11)
-    ring = _Ring(capacity=64)
-    assert ring.arrival_after_s(1.0) is None
-    period_s, t0_s = 0.005, 20.0
-    delays_s = 0.001 + rng.uniform(0.0, 0.002, 100)
-    delays_s[95] = 0.0004  # the quickest among the newest 16
-    for k in range(100):
-        ring.push(make_sample(seq=k), t0_s + k * period_s, t0_s + k * period_s + delays_s[k])
-        if k == 1:
-            assert ring.arrival_after_s(t0_s) is None  # two samples: no period yet
-    t_last_s = t0_s + 99 * period_s
-    # in already: the real arrival of the first sample at or after the time
-    assert ring.arrival_after_s(t0_s + 97 * period_s - 1e-4) == t0_s + 97 * period_s + delays_s[97]
-    assert ring.arrival_after_s(t_last_s) == t_last_s + delays_s[99]
-    # ahead: the k-th next sample time, with the shortest delay of the newest 16 (the forecast errs early)
-    for t_s, k_next in (
-        (t_last_s + 1e-4, 1),
-        (t_last_s + 0.005, 1),
-        (t_last_s + 0.0051, 2),
-        (t_last_s + 0.1, 20),
-    ):
-        want = t_last_s + k_next * period_s + 0.0004
-        assert abs(ring.arrival_after_s(t_s) - want) < 1e-9, (t_s, k_next)
-    ring.push(make_sample(seq=100), t_last_s - 0.001, t_last_s + 0.01)  # a refit put a time backwards
-    assert ring.arrival_after_s(t_last_s + 0.002) is None

@@ -6,8 +6,6 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
-
 from edge.pods.manager import ManagerSettings, PodManager
 from edge.pods.protocol import BodyLocation
 from edge.pods.simulator import SimPod
@@ -87,60 +85,3 @@ def test_after_a_stall_the_tick_loop_resumes_on_a_live_tick() -> None:
     t_after = dict(handed)[after]
     assert t_after <= times[after] + DEFAULT_LAG_S + 0.005  # live: its deadline not passed, not a backlog
     assert counters.ticks + counters.skipped == 60
-
-
-def test_the_tick_loop_warms_with_the_tick_before_just_ahead_of_the_inputs() -> None:
-    """Two real pod-sims at 200 Hz: before each tick, tick_loop has the pipeline warm the tick before, its
-    pods resampled again (the same values), timed from the forecast of the inputs' arrival
-    (PodManager.inputs_due_s): after the tick's time less the longest warm-up, and mostly over before the
-    last pod sample of the tick came in. Before there is a pipeline to warm, nothing is warmed or counted."""
-    from edge.pipeline import KeypointMailbox, PipelineSettings
-    from edge.runner import TickLoopCounters, tick_loop
-
-    class Warmed:  # stands in for Pipeline.warm: takes as long as a warm-up, notes what it was given
-        def __init__(self) -> None:
-            self.calls: list[tuple[float, float, float, dict]] = []  # (start, end, tick time, pods)
-
-        def warm(self, t_tick_s, pods, keypoints=None, keypoints_arrived_s=None) -> None:
-            t0 = time.monotonic()
-            time.sleep(0.002)
-            self.calls.append((t0, time.monotonic(), t_tick_s, pods))
-
-    pods = [SimPod(f"535000000000009{i}", location, port=0).start()
-            for i, location in enumerate((BodyLocation.PELVIS, BodyLocation.HEAD))]  # fmt: skip
-    warmed, current = Warmed(), [None]
-    handed = []
-    try:
-        with PodManager(ManagerSettings(urls=tuple(p.url for p in pods), scan_usb=False)) as manager:
-            assert manager.wait_for_pods(2, timeout_s=5.0)
-            time.sleep(0.3)
-            counters = TickLoopCounters()
-            times = [time.monotonic() + 0.1 + k / 60 for k in range(60)]
-            loop = tick_loop(manager, KeypointMailbox(), times, PipelineSettings(), counters=counters,
-                             warm=lambda: current[0])  # fmt: skip
-            for tick in loop:
-                handed.append(tick)
-                if tick.index == 2:
-                    current[0] = warmed  # a pipeline from here on
-    finally:
-        for pod in pods:
-            pod.stop()
-    by_time = {tick.t_s: tick for tick in handed}
-    calls = warmed.calls
-    assert counters.warmed == len(calls) >= 40 and 0 <= counters.warm_overran <= counters.warmed
-    assert min(by_time[t_s].index for _, _, t_s, _ in calls) == 2  # the first warmed tick 3, with tick 2
-    ahead = 0
-    for start_s, end_s, t_s, warm_pods in calls:
-        before = by_time[t_s]
-        assert set(warm_pods) == set(before.pods)
-        for location, sample in warm_pods.items():  # resampled again: the same values
-            again, then = sample.resampled, before.pods[location].resampled
-            np.testing.assert_array_equal(again.quat_world_from_sensor, then.quat_world_from_sensor)
-            np.testing.assert_array_equal(again.acc_world_mps2, then.acc_world_mps2)
-        nxt = next((tick for tick in handed if tick.index == before.index + 1), None)
-        if nxt is None:
-            continue
-        # not before the tick's time less the longest warm-up (3 ms to start with) and the margin
-        assert start_s >= nxt.t_s - 0.0035 - 0.001
-        ahead += end_s <= max(s.arrived_s for s in nxt.pods.values())
-    assert ahead >= 0.7 * len(calls)

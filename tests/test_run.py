@@ -29,9 +29,6 @@ def test_config_errors_are_clear(tmp_path: Path) -> None:
     bad.write_text('{"reference_s": 0.1}')
     with pytest.raises(cli_run.RunConfigError, match="reference_s"):
         cli_run.RunConfig.load(bad)
-    bad.write_text('{"warm_ticks": "yes"}')
-    with pytest.raises(cli_run.RunConfigError, match="warm_ticks must be true or false"):
-        cli_run.RunConfig.load(bad)
     if len(os.sched_getaffinity(0)) >= 2:
         bad.write_text('{"tick_cpu": 4096}')
         with pytest.raises(cli_run.RunConfigError, match="tick_cpu"):
@@ -82,9 +79,6 @@ def test_run_calibrates_itself_and_streams(tmp_path: Path, monkeypatch: pytest.M
         result = cli_run.run(config, threading.Event())
     assert result["calibrated"], result
     assert result["pipeline"]["poses"] > 100 and result["camera_frames"] >= 0.9 * kit.n_keypoint_frames
-    # the caches were warmed before the ticks once the pipeline ran (warm_ticks, on by default)
-    assert 0.5 * result["pipeline"]["poses"] <= result["ticks_warmed"] <= result["pipeline"]["poses"]
-    assert 0 <= result["warm_overran"] <= result["ticks_warmed"]
     assert (tmp_path / "state" / "calibrations" / "sim.json").is_file()
     datagrams = 0
     try:

@@ -264,11 +264,6 @@ class FusionModel:
             binding.bind_output(name, "cpu", 0, np.float32, list(array.shape), array.ctypes.data)
         return binding
 
-    def twin(self) -> FusionModel:
-        """The same loaded network (one onnxruntime session, its weights and kernels shared) with a state of
-        its own: a second pipeline on it warms the same code and weights (edge.pipeline.Pipeline.warm)."""
-        return FusionModel(self.session, self.meta, self.onnx_path, self.precision)
-
     # --- state ------------------------------------------------------------------------------------------
 
     @property

@@ -81,10 +81,6 @@ class FusionPipeline:
         self._lever_before_camera_m: np.ndarray | None = None  # (3,): the last frame's lever
         self._reset_root: tuple[np.ndarray, np.ndarray | None] | None = None  # applied on the next frame
 
-    def twin(self) -> FusionPipeline:
-        """A pipeline on the same network (FusionModel.twin) and settings with its own state, zeroed."""
-        return FusionPipeline(self.model.twin(), self.shape, self.use_shape, self.tracker.settings)
-
     def reset(
         self, root_pos_camera_m: np.ndarray | None = None, root_vel_camera_mps: np.ndarray | None = None
     ) -> None:

@@ -223,22 +223,6 @@ class _Ring:
         row = lambda k: (float(t[k]), self.quat[k].copy(), self.acc[k].copy(), self.gyr[k].copy())  # noqa: E731
         return (row(lo), row(hi)), float(self.t_receive_s[j])
 
-    def arrival_after_s(self, t_s: float, last_n: int = 16) -> float | None:
-        """When the first sample at or after host time `t_s` arrives (t_receive_s): the real one when it is
-        in, else a forecast from the newest `last_n` samples: the next sample time on their median period plus
-        their shortest transport delay (an early forecast: edge.runner's warm-up must end before it). None
-        with fewer than 3 samples or times that are not strictly increasing."""
-        n = min(self.count, last_n)
-        if n < 3 or self.pushes - self._last_disorder <= n:
-            return None
-        rows = (self._next - n + np.arange(n)) % self.capacity
-        t, received = self.t_host_s[rows], self.t_receive_s[rows]
-        if t[-1] >= t_s:
-            return float(received[np.searchsorted(t, t_s)])
-        period_s = float(np.median(np.diff(t)))  # the median: a gap (a dropped link) among them is no period
-        t_next_s = t[-1] + np.ceil((t_s - t[-1]) / period_s - 1e-9) * period_s  # (a tick on a sample time)
-        return float(t_next_s + np.min(received - t))
-
     def history(self, last_n: int | None = None) -> PodHistory:
         """The buffered samples, oldest first; `last_n` only the newest ones (cheap, for a live tick)."""
         n = self.count if last_n is None else min(self.count, max(0, last_n))
@@ -499,19 +483,6 @@ class PodManager:
         with self._pods_lock:
             states = [st for st in self._pods.values() if st.connected]
         return [st for st in states if self._location(st) is not BodyLocation.UNASSIGNED]
-
-    def inputs_due_s(self, t_host_s: float) -> float | None:
-        """When every connected, located pod's first sample at or after `t_host_s` will have arrived (host
-        clock; _Ring.arrival_after_s): when a tick at `t_host_s` can start. None while a pod has too few
-        samples for a forecast."""
-        due_s = None
-        for state in self._awaited():
-            with state.lock:
-                arrival_s = state.ring.arrival_after_s(t_host_s)
-            if arrival_s is None:
-                return None
-            due_s = arrival_s if due_s is None else max(due_s, arrival_s)
-        return due_s
 
     def wait_for_samples_after(self, t_host_s: float, deadline_s: float) -> bool:
         """Block until every connected, located pod has a sample at or after `t_host_s` (True), or until

@@ -316,9 +316,8 @@ def _run_service(
                 return COLLECT_MAX_BEHIND_S if pipeline is None else LIVE_MAX_BEHIND_S
 
             loop = tick_loop(
-                manager, mailbox, tick_times(), settings, max_behind_s=max_behind_s, counters=counters,
-                warm=(lambda: pipeline) if config.warm_ticks else None,  # caches warmed before each tick
-            )  # fmt: skip
+                manager, mailbox, tick_times(), settings, max_behind_s=max_behind_s, counters=counters
+            )
             for tick in loop:
                 watchdog.beat()
                 if pipeline is None:
@@ -350,8 +349,6 @@ def _run_service(
             result |= {
                 "ticks": counters.ticks,
                 "ticks_skipped": counters.skipped,
-                "ticks_warmed": counters.warmed,
-                "warm_overran": counters.warm_overran,
                 "camera_frames": camera.frames,
                 "camera_errors": camera.errors,
                 "calibration_refusals": collector.refusals,
