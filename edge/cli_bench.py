@@ -43,7 +43,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from edge.bench import BenchSettings, run_bench
     from edge.errors import SiposeError
-    from edge.host import format_host
+    from edge.host import format_host, format_pod_clock_latency
 
     try:
         settings = BenchSettings(
@@ -73,6 +73,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if report["latency_ms"] is not None:
         lat = report["latency_ms"]
         print(f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
+        print(format_pod_clock_latency(lat["from_pod_clocks"]))
         print(format_host(lat["host"]))
     if report.get("replay") is not None:
         rep = report["replay"]

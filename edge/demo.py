@@ -29,7 +29,7 @@ from edge.camera.source import StereoCalibration, StereoKeypoints
 from edge.demo_clip import DemoClip, load_demo_clip
 from edge.errors import SiposeError
 from edge.eval import metrics
-from edge.host import format_host, read_cpu_times, steal_pct
+from edge.host import format_host, format_pod_clock_latency, read_cpu_times, steal_pct
 from edge.mocap.bvh_write import BvhWriter
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
 from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
@@ -42,6 +42,7 @@ from edge.runner import (
     DEFAULT_LAG_S,
     LIVE_MAX_BEHIND_S,
     CalibrationCollector,
+    Tick,
     TickCpu,
     TickLoopCounters,
     hand_over_frame,
@@ -198,6 +199,7 @@ def _capture(
     calibration_info: dict = {}
     est_rot, est_root, est_frame, latency_ms = [], [], [], []
     step_cpu_ms = []  # the tick thread's CPU time per pipeline step: what the host's load does to a tick
+    pod_clock_ms = []  # each pose's latency from its inputs' times on the pods' clocks (_from_pod_clocks)
     udp = UdpPoseSender(udp_address)
     cpus.pin_tick_thread()
     cpu_times_before = read_cpu_times()
@@ -231,6 +233,7 @@ def _capture(
             est_rot.append(pose.rot_local)
             est_root.append(pose.root_pos_m)
             latency_ms.append(pose.latency_ms)
+            pod_clock_ms.append(_from_pod_clocks(tick, pose))
     finally:
         udp.close()
     steal = steal_pct(cpu_times_before, read_cpu_times())
@@ -246,6 +249,9 @@ def _capture(
             bvh.write(rot_local, root_pos_m)
     estimate = (np.array(est_frame), np.array(est_rot), np.array(est_root), np.array(latency_ms))
     result = _score(scene, pipeline, calibration_info, *estimate, udp, out_dir)
+    result["latency_ms"]["from_pod_clocks"] = {
+        q: float(np.nanpercentile(pod_clock_ms, int(q[1:]))) for q in ("p50", "p99")
+    }
     result["ticks_skipped"] = skips.skipped  # behind real time (the calibration's fit, a busy CPU)
     result["tick_cpu"] = cpus.cpu
     result["host"] = {
@@ -255,6 +261,19 @@ def _capture(
         "step_cpu_ms": {q: float(np.percentile(step_cpu_ms, int(q[1:]))) for q in ("p50", "p99")},
     }
     return result
+
+
+def _from_pod_clocks(tick: Tick, pose) -> float:
+    """A pose's latency, ms, from its last input's time with the pods' samples taken at their times on the
+    pods' fitted clocks (TickSample.t_sample_s: sent, plus the quickest transport the fit has seen) instead
+    of their arrival stamps. A stamp can come late: a reader stamps a sample once it holds the interpreter
+    lock, so while another thread runs Python the pose's own latency_ms looks shorter than it was; this
+    one also counts the link's jitter. The keypoints keep their arrival stamp (the camera has no such
+    clock here). NaN for a tick without either."""
+    times_s = [p.t_sample_s for p in tick.pods.values() if p.t_sample_s is not None]
+    if tick.keypoints is not None and tick.keypoints.seen and tick.keypoints_arrived_s is not None:
+        times_s.append(tick.keypoints_arrived_s)
+    return 1e3 * (pose.t_host_s - max(times_s)) if times_s else float("nan")
 
 
 def _start_pipeline(session, scene: Scene, model, boot_s: float) -> tuple[Pipeline, dict]:
@@ -358,6 +377,7 @@ def format_summary(result: dict) -> str:
         "camera dropout",
         f"latency (last input in -> pose out): p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms"
         + (f" (tick loop on CPU {result['tick_cpu']} alone)" if result.get("tick_cpu") is not None else ""),
+        format_pod_clock_latency(lat["from_pod_clocks"]),
         format_host(result.get("host")),
         f"accuracy: JPE {acc['jpe_mm']:.1f} mm, SIP {acc['sip_deg']:.1f} deg, "
         f"angle {acc['angle_deg']:.1f} deg, "

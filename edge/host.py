@@ -3,7 +3,9 @@
 A latency figure means little without it. On a shared VM the hypervisor runs other guests on our CPUs
 ("steal"): a tick it takes the CPU from waits off it. A busy host also leaves our caches cold, which shows as
 the CPU time a tick's step takes (3 ms live against 0.76 ms back to back on this project's 2-core VM).
-`sipose demo` and `sipose bench` report both beside the latency (`format_host`):
+`sipose demo` and `sipose bench` report both beside the latency (`format_host`), and the latency measured
+from the pod samples' own clocks (`format_pod_clock_latency`), which a host that delays the arrival stamps
+cannot flatter:
 
     before = read_cpu_times()
     ...the session...
@@ -66,3 +68,12 @@ def format_host(host: dict | None) -> str:
         if host["steal_pct_tick_cpu"] is not None:
             line += f" ({host['steal_pct_tick_cpu']:.1f} % of the tick CPU's)"
     return line
+
+
+def format_pod_clock_latency(from_pod_clocks: dict) -> str:
+    """The latency measured from the pod samples' times on their fitted clocks (edge.demo), beside the one
+    from their arrival stamps: the difference is the link's jitter and the stamps the host delayed."""
+    return (
+        f"latency from the samples' times on the pods' clocks: p50 {from_pod_clocks['p50']:.2f} ms, "
+        f"p99 {from_pod_clocks['p99']:.2f} ms (with the link's jitter and late arrival stamps)"
+    )

@@ -43,6 +43,7 @@ def test_report_has_every_key_with_sane_numbers(artifacts: Path) -> None:
     assert 0 < lat["p50"] <= lat["p99"] < 1000.0 and lat["frames"] >= 200
     assert 0 < lat["host"]["step_cpu_ms"]["p50"] <= lat["host"]["step_cpu_ms"]["p99"] < 1000.0
     assert 0.0 <= lat["host"]["steal_pct"] <= 100.0
+    assert lat["p50"] - 0.05 <= lat["from_pod_clocks"]["p50"] <= lat["from_pod_clocks"]["p99"] < 1000.0
     # that session's recording replayed: every pose again, faster than it was recorded
     replay = report["replay"]
     assert replay["poses"] == lat["frames"] and replay["speed_x"] > 1.0 and replay["recorded_s"] > 4.0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from edge.host import format_host, parse_cpu_times, read_cpu_times, steal_pct
+from edge.host import format_host, format_pod_clock_latency, parse_cpu_times, read_cpu_times, steal_pct
 
 # Two readings of a 2-CPU guest's /proc/stat, 1 s apart (100 ticks per CPU): cpu1 lost 10 ticks to the host.
 BEFORE = """cpu  2000 70 350 3400 17 0 26 40 0 0
@@ -60,3 +60,7 @@ def test_the_summary_line_says_what_it_has() -> None:
     no_proc = format_host({"step_cpu_ms": cpu, "steal_pct": None, "steal_pct_tick_cpu": None})
     assert no_proc == "host: a step took p50 2.95 ms, p99 3.87 ms of CPU"
     assert format_host(None) == "host: n/a"
+    assert format_pod_clock_latency({"p50": 2.666, "p99": 4.131}) == (
+        "latency from the samples' times on the pods' clocks: p50 2.67 ms, p99 4.13 ms "
+        "(with the link's jitter and late arrival stamps)"
+    )

@@ -410,11 +410,14 @@ def test_tick_waits_for_the_samples_after_it_and_reports_their_arrival(tmp_path:
             for tick in ticks.values():
                 assert bool(tick.resampled.valid[0])
                 assert tick.arrived_s is not None and t_tick_s <= tick.arrived_s <= time.monotonic()
+                # that sample's fitted time: at or after the tick, and no later than its arrival (the fit
+                # is the quickest transport seen)
+                assert tick.t_sample_s is not None and t_tick_s <= tick.t_sample_s <= tick.arrived_s + 0.001
             # a tick a second in the future: nothing after it yet, the wait gives up at its deadline
             start_s = time.monotonic()
             assert not manager.wait_for_samples_after(start_s + 1.0, deadline_s=start_s + 0.05)
             assert 0.04 < time.monotonic() - start_s < 0.5
-            assert all(t.arrived_s is None for t in manager.tick(start_s + 1.0).values())
+            assert all(t.arrived_s is t.t_sample_s is None for t in manager.tick(start_s + 1.0).values())
             stats = manager.stats()
         assert {loc for _, loc, _, _ in seen} == {BodyLocation.PELVIS, BodyLocation.HEAD}
         for serial in stats:
@@ -458,8 +461,10 @@ def test_tick_bracket_matches_resample_on_the_recent_history() -> None:
             if found is None:  # the general path: only right after the time went backwards
                 assert 140 <= k < 140 + last_n
                 continue
-            pair, arrived = found
-            assert arrived == want_arrived
+            pair, first = found
+            assert (None if first is None else first[0]) == want_arrived
+            if first is not None:  # with that sample's fitted time
+                assert first[1] == history.t_host_s[after]
             ok = pair is not None and pair[1][0] - pair[0][0] <= 0.05
             assert ok == bool(want.valid[0]), (k, t_query)
             if ok:

@@ -144,6 +144,9 @@ class TickSample:
 
     resampled: Resampled
     arrived_s: float | None  # None: no sample after the tick yet (the tick is early, or the pod is gone)
+    # That sample's time on the pod's fitted clock (host clock): when it was sent plus the quickest transport
+    # the fit has seen, so `arrived_s - t_sample_s` is the link's jitter and any wait before it was stamped.
+    t_sample_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -155,6 +158,11 @@ class PodHistory:
     t_host_s: np.ndarray  # (N,) host time of the sample, as the clock fit stood when it was received
     t_receive_s: np.ndarray  # (N,) host time the report was read from the link
     series: PodSeries
+
+
+def _tick_sample(resampled: Resampled, first: tuple[float, float] | None) -> TickSample:
+    """`first`: (t_receive_s, t_host_s) of the first sample at or after the tick, or None."""
+    return TickSample(resampled, *(first if first is not None else (None, None)))
 
 
 def _invalid(t_host_s: float) -> Resampled:
@@ -199,8 +207,9 @@ class _Ring:
 
     def bracket(self, t_s: float, last_n: int):
         """The samples around host time `t_s` among the newest `last_n`, as `resample` would pick them:
-        ((lo row, hi row) or None when outside, t_receive_s of the first sample at or after t_s or None),
-        rows = (t_host_s, quat, acc, gyr); None for the general path (times not strictly increasing)."""
+        ((lo row, hi row) or None when outside, (t_receive_s, t_host_s) of the first sample at or after t_s
+        or None), rows = (t_host_s, quat, acc, gyr); None for the general path (times not strictly
+        increasing)."""
         n = min(self.count, max(0, last_n))
         if n < 2 or self.pushes - self._last_disorder <= n:
             return None
@@ -216,12 +225,12 @@ class _Ring:
             j = i
         if j == oldest:
             if t_s < t[j]:
-                return None, float(self.t_receive_s[j])  # before the window
+                return None, (float(self.t_receive_s[j]), float(t[j]))  # before the window
             lo, hi = j, (j + 1) % cap  # an exact hit on the first sample: resample's first pair
         else:
             lo, hi = (j - 1) % cap, j
         row = lambda k: (float(t[k]), self.quat[k].copy(), self.acc[k].copy(), self.gyr[k].copy())  # noqa: E731
-        return (row(lo), row(hi)), float(self.t_receive_s[j])
+        return (row(lo), row(hi)), (float(self.t_receive_s[j]), float(t[j]))
 
     def history(self, last_n: int | None = None) -> PodHistory:
         """The buffered samples, oldest first; `last_n` only the newest ones (cheap, for a live tick)."""
@@ -525,7 +534,7 @@ class PodManager:
         with self._pods_lock:
             states = list(self._pods.values())
         out: dict[BodyLocation, TickSample] = {}
-        pairs: list[tuple[BodyLocation, tuple, float]] = []  # (location, ring rows lo/hi, arrived_s)
+        pairs: list[tuple[BodyLocation, tuple, tuple]] = []  # (location, ring rows lo/hi, first sample after)
         for state in states:
             location = self._location(state)
             if location is BodyLocation.UNASSIGNED:
@@ -536,11 +545,13 @@ class PodManager:
                     history = state.ring.history(last_n)
             if found is None:
                 after = np.searchsorted(history.t_host_s, t_host_s, side="left")
-                arrived_s = float(history.t_receive_s[after]) if after < history.t_host_s.size else None
+                first = None
+                if after < history.t_host_s.size:
+                    first = (float(history.t_receive_s[after]), float(history.t_host_s[after]))
                 t = np.array([t_host_s])
-                out[location] = TickSample(resample(history.series, t, self.settings.max_gap_s), arrived_s)
+                out[location] = _tick_sample(resample(history.series, t, self.settings.max_gap_s), first)
             elif found[0] is None or found[0][1][0] - found[0][0][0] > self.settings.max_gap_s:
-                out[location] = TickSample(_invalid(t_host_s), found[1])  # outside, or across a gap
+                out[location] = _tick_sample(_invalid(t_host_s), found[1])  # outside, or across a gap
             else:
                 pairs.append((location, found[0], found[1]))  # type: ignore[arg-type]
         if pairs:
@@ -553,10 +564,10 @@ class PodManager:
                 np.array([r[3] for r in lo]), np.array([r[3] for r in hi]),
                 np.full(len(pairs), t_host_s),
             )  # fmt: skip
-            for k, (location, _, arrived_s) in enumerate(pairs):
+            for k, (location, _, first) in enumerate(pairs):
                 one = Resampled(np.array([t_host_s]), quat[k : k + 1], acc[k : k + 1], gyr[k : k + 1],
                                 np.ones(1, dtype=bool))  # fmt: skip
-                out[location] = TickSample(one, arrived_s)
+                out[location] = _tick_sample(one, first)
         return out
 
     # --- reader threads --------------------------------------------------------------------------------
