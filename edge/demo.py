@@ -31,6 +31,7 @@ from edge.errors import SiposeError
 from edge.eval import metrics
 from edge.host import format_host, format_pod_clock_latency, read_cpu_times, steal_pct
 from edge.mocap.bvh_write import BvhWriter
+from edge.output.pose import PoseFrame
 from edge.output.udp import DEFAULT_ADDRESS, UdpPoseSender
 from edge.pipeline import KeypointMailbox, Pipeline, PipelineSettings, start_pipeline
 from edge.pods.locations import PodLocations
@@ -263,7 +264,7 @@ def _capture(
     return result
 
 
-def _from_pod_clocks(tick: Tick, pose) -> float:
+def _from_pod_clocks(tick: Tick, pose: PoseFrame) -> float:
     """A pose's latency, ms, from its last input's time with the pods' samples taken at their times on the
     pods' fitted clocks (TickSample.t_sample_s: sent, plus the quickest transport the fit has seen) instead
     of their arrival stamps. A stamp can come late: a reader stamps a sample once it holds the interpreter

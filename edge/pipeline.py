@@ -266,7 +266,7 @@ class Pipeline:
             pose = PoseFrame(
                 seq=self._seq,
                 t_pose_s=float(ticks_s[i]),
-                t_host_s=time.monotonic(),  # stamped again once checked, below
+                t_host_s=0.0,  # stamped below, once the frame is checked
                 rot_local=out.rot_local[k],
                 root_pos_m=root_pos_m[k],
                 root_vel_mps=root_vel_mps[k],

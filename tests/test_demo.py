@@ -48,7 +48,7 @@ def test_demo_runs_and_reports_honest_figures(tmp_path: Path) -> None:
     # measured from the samples' times on the pods' fitted clocks (the quickest transport seen) it can only
     # be longer: it adds the link's jitter and any wait before a sample was stamped
     clocks = lat["from_pod_clocks"]
-    assert lat["p50"] - 0.05 <= clocks["p50"] <= clocks["p99"] < 1000.0 and clocks["p99"] >= lat["p99"] - 0.05
+    assert lat["p50"] < clocks["p50"] <= clocks["p99"] < 1000.0 and clocks["p99"] >= lat["p99"] - 0.05
     assert "latency from the samples' times on the pods' clocks" in proc.stdout
     # The tick loop ran on a CPU of its own where there are two (edge.runner.TickCpu).
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()

@@ -413,6 +413,10 @@ def test_tick_waits_for_the_samples_after_it_and_reports_their_arrival(tmp_path:
                 # that sample's fitted time: at or after the tick, and no later than its arrival (the fit
                 # is the quickest transport seen)
                 assert tick.t_sample_s is not None and t_tick_s <= tick.t_sample_s <= tick.arrived_s + 0.001
+            for serial in manager.serials():  # ...the very sample that arrived then
+                history, tick = manager.history(serial), ticks[manager.location_of(serial)]
+                k = int(np.searchsorted(history.t_host_s, t_tick_s))
+                assert (history.t_host_s[k], history.t_receive_s[k]) == (tick.t_sample_s, tick.arrived_s)
             # a tick a second in the future: nothing after it yet, the wait gives up at its deadline
             start_s = time.monotonic()
             assert not manager.wait_for_samples_after(start_s + 1.0, deadline_s=start_s + 0.05)
