@@ -2,7 +2,7 @@
 
 A latency figure means little without it. On a shared VM the hypervisor runs other guests on our CPUs
 ("steal"): a tick it takes the CPU from waits off it. A busy host also leaves our caches cold, which shows as
-the CPU time a tick's step takes (3 ms live against 0.76 ms back to back on this project's 2-core VM).
+the CPU time a tick's step takes (1.7-3 ms live against 1.1 ms back to back on this project's 2-core VM).
 `sipose demo` and `sipose bench` report both beside the latency (`format_host`), and the latency measured
 from the pod samples' own clocks (`format_pod_clock_latency`), which a host that delays the arrival stamps
 cannot flatter:

@@ -219,7 +219,7 @@ class RootTracker:
 
     @property
     def covariance(self) -> np.ndarray:
-        """(6, 6) the state covariance of [p, v] (kron(P_axis, I3); see the module docstring)."""
+        """(9, 9) the state covariance of [p, v, b] (kron(P_axis, I3); see the module docstring)."""
         return np.kron(axis_cov_matrix(self._cov), np.eye(3))
 
     @property
