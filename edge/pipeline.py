@@ -17,7 +17,6 @@ time, or its keypoints) to its pose handed to the sinks; `latency_ms` of each Po
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from collections import deque
@@ -32,7 +31,7 @@ from edge.body.shape import BodyShape
 from edge.body.skeleton import IMU_SITE_ORDER
 from edge.calibration.imu import apply_imu_calibration
 from edge.calibration.store import Calibration
-from edge.fusion.encoding import FrameInputs, encode_keypoints
+from edge.fusion.encoding import FrameInputs
 from edge.fusion.step import FusionPipeline
 from edge.output.pose import PoseFlags, PoseFrame
 from edge.perception.stage import LiftedKeypoints
@@ -42,10 +41,6 @@ from edge.priority import TICK_PRIORITY
 
 SITE_LOCATIONS: tuple[BodyLocation, ...] = tuple(BodyLocation[name.upper()] for name in IMU_SITE_ORDER)
 TRUNK_CONF_SEEN = 0.05  # mean trunk confidence below this: the camera does not see the subject
-# A tick without the subject's keypoints: all zero (encoding.encode_keypoints' "not seen").
-_UNSEEN_INPUTS = encode_keypoints(
-    np.zeros((N_KEYPOINTS, 3)), np.zeros((N_KEYPOINTS, 3)), np.zeros(N_KEYPOINTS)
-)
 
 
 @dataclass(frozen=True)
@@ -77,16 +72,6 @@ class PipelineCounters:
     camera_ticks: int = 0  # ticks with fresh keypoints of the subject
     camera_missing_ticks: int = 0  # ticks without (dropout, occlusion, stale keypoints)
     sink_errors: int = 0
-
-
-def with_network_inputs(keypoints: LiftedKeypoints) -> LiftedKeypoints:
-    """`keypoints` with the fusion network's inputs from them (LiftedKeypoints.network_inputs) computed: the
-    live camera thread does it as a frame arrives (edge.runner.hand_over_frame), since most of the network's
-    input is a camera frame's, and so the tick, which waits for the pods, does not after its last sample."""
-    if keypoints.network_inputs is not None or not keypoints.seen:
-        return keypoints
-    encoded = encode_keypoints(keypoints.p_c_m, keypoints.p_r_m, keypoints.conf)
-    return dataclasses.replace(keypoints, network_inputs=encoded)
 
 
 class KeypointMailbox:
@@ -212,8 +197,6 @@ class Pipeline:
             np.zeros((n, N_KEYPOINTS)),
         )
         ready = np.zeros(n, dtype=bool)
-        # The fresh frames' network inputs, used when every one has them encoded already (the live tick)
-        encoded: dict[int, np.ndarray] | None = {}
         inputs_arrived: list[list[float]] = [[] for _ in range(n)]
         for i, t_tick_s in enumerate(ticks_s):
             self.counters.ticks += 1
@@ -224,10 +207,6 @@ class Pipeline:
             kp = keypoints[i]
             if self.fresh(t_tick_s, kp) and kp.seen:  # type: ignore[union-attr]
                 p_c[i], p_r[i], conf[i] = kp.p_c_m, kp.p_r_m, kp.conf  # type: ignore[union-attr]
-                if encoded is not None and kp.network_inputs is not None:  # type: ignore[union-attr]
-                    encoded[i] = kp.network_inputs  # type: ignore[union-attr]
-                else:
-                    encoded = None  # some are not (a replay): encode them all, vectorised
                 if arrived_kp[i] is not None:
                     inputs_arrived[i].append(arrived_kp[i])  # type: ignore[arg-type]
             if pods_arrived_s is not None:
@@ -238,9 +217,6 @@ class Pipeline:
         if idx.size == 0:
             return poses
         cal = self.calibration
-        keypoint_inputs = None
-        if encoded is not None:  # the others are unseen
-            keypoint_inputs = np.stack([encoded.get(i, _UNSEEN_INPUTS) for i in idx])
         rot_world_from_bone, acc_world_mps2 = apply_imu_calibration(
             quat[idx], acc[idx], cal.rot_model_from_imu, cal.rot_sensor_from_bone
         )
@@ -252,7 +228,6 @@ class Pipeline:
             p_r_m=p_r[idx],
             conf=conf[idx],
             bone_lengths_m=cal.bone_lengths_m,
-            keypoint_inputs=keypoint_inputs,
         )
         out, root_cam_m, root_vel_cam_mps = self.fusion.run(frames, 1.0 / self.settings.tick_hz)
         rot_cw = np.asarray(cal.rot_camera_from_world)
@@ -272,7 +247,8 @@ class Pipeline:
                 root_vel_mps=root_vel_mps[k],
                 contact=np.asarray(out.contact_prob[k], dtype=np.float64),
                 confidence=confidence,
-                flags=PoseFlags.NONE if seen else PoseFlags.CAMERA_DROPOUT,
+                flags=(PoseFlags.NONE if seen else PoseFlags.CAMERA_DROPOUT)
+                | (PoseFlags.ROOT_UNCERTAIN if self.fusion.root_uncertain[k] else PoseFlags.NONE),
             )
             now_s = time.monotonic()
             pose = pose.stamped(now_s, 1e3 * (now_s - max(inputs_arrived[i])) if inputs_arrived[i] else 0.0)
@@ -291,6 +267,8 @@ def start_pipeline(
     """The pipeline for a fresh calibration: the subject's shape, the model's recurrent state zeroed, the
     tracker starting from the first camera measurement."""
     fusion = FusionPipeline(model, BodyShape(calibration.bone_lengths_m))
+    # the calibration puts the world's origin on the floor (edge.calibration.camera)
+    fusion.set_floor(calibration.rot_camera_from_world, calibration.t_camera_from_world_m, 0.0)
     fusion.reset()
     return Pipeline(calibration, fusion, settings or PipelineSettings(), list(sinks or []))
 
@@ -303,5 +281,4 @@ __all__ = [
     "PipelineSettings",
     "PoseSink",
     "SITE_LOCATIONS",
-    "with_network_inputs",
 ]

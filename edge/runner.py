@@ -34,7 +34,7 @@ from edge.calibration.session import Capture, SessionResult, calibrate_capture
 from edge.calibration.tpose import TPoseDetector, TPoseState, TPoseStatus
 from edge.errors import SiposeError
 from edge.perception.stage import LiftedKeypoints, lift_detections
-from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings, with_network_inputs
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, PipelineSettings
 from edge.pods.manager import PodManager, TickSample
 from edge.pods.protocol import BodyLocation
 from edge.priority import TICK_PRIORITY
@@ -149,15 +149,13 @@ def tick_loop(
 def hand_over_frame(detections, calibration, mailbox: KeypointMailbox, recorder=None) -> LiftedKeypoints:
     """One camera frame's detections (edge.camera.source.StereoKeypoints) into the mailbox: the camera
     thread's job in `sipose run` and the demo. Stamped as they come in, lifted with the StereoCalibration
-    once a running tick is out (edge.priority: a frame that comes during a tick is not its input), encoded
-    for the network (edge.pipeline.with_network_inputs), handed to the recorder (when there is one) and to
-    the mailbox."""
+    once a running tick is out (edge.priority: a frame that comes during a tick is not its input), handed to
+    the recorder (when there is one) and to the mailbox."""
     arrived_s = time.monotonic()
     TICK_PRIORITY.wait()
     lifted = lift_detections(detections, calibration)
     if recorder is not None:
         recorder.write_keypoints(detections, lifted)
-    lifted = with_network_inputs(lifted)
     mailbox.put(lifted, arrived_s=arrived_s)
     return lifted
 

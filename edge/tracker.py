@@ -25,19 +25,30 @@ in this order:
    mean trunk keypoint confidence falls); NO update when conf_mean < `dropout_conf`: camera dropout,
    the filter carries the root on the IMU (steps 1-3).
 
+5. Physics, after the updates: the frame's whole correction (everything the updates moved the position
+   beyond the prediction) is at most `max_correction_mps * dt_s`; the speed at most `max_speed_mps` (and an
+   input acceleration beyond `max_acc_mps2` is clipped); with a floor (`set_floor`) and the feet's
+   positions given, the planted foot is pulled to the floor's height (`floor_gain_per_s`) and no foot
+   goes below it. So bad IMU input or a long dropout never ends in a free fall, and a camera that returns
+   after a long dropout pulls the root back over some frames.
+
 The filter steps are filterpy's (DESIGN.md) written out for this model. Every noise is isotropic (the same
 on x, y and z), F acts on each axis alone and H picks the position or the velocity block, so the 9 x 9
 covariance is always kron(P_axis, I3): the three axes share one 3 x 3 covariance P_axis of (p, v, b), and
 the filter is three 3-state filters with one covariance, in plain floats. The same numbers as filterpy's
 9-state filter (tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency only).
 
+After a long dropout the position's std (`position_std_m`) has grown; past `uncertain_std_m` the state
+says so (`root_uncertain`, sent as PoseFlags.ROOT_UNCERTAIN).
+
 Return from dropout without a jump, in two layers:
 - the variance of T is inflated by `return_gain` on the first frame the camera is back after a dropout of
   at least `return_after_dropout_s`, and the inflation decays geometrically to 1 over `return_ramp_s`
   (0.5 s): the filter's P, large after the dropout, would otherwise take the whole innovation at once;
-- a hard limit: the position correction applied by one T update is at most `max_correction_mps * dt_s`
-  (the whole state correction of that update is scaled down with it), so the root never moves by more than
-  that in one frame on top of its predicted motion.
+- a hard limit (step 5): the position correction of one frame's updates is at most
+  `max_correction_mps * dt_s` (the whole state correction is scaled down with it), so the root never moves
+  by more than that in one frame on top of its predicted motion. While it binds, T updates the position
+  alone: a velocity learnt from the catch-up would carry the root past the truth.
 """
 
 from __future__ import annotations
@@ -90,19 +101,69 @@ def kf_predict(
     return (pos, vel, bias), cov
 
 
-def kf_update(x: State, cov: AxisCov, z: Vec3, var: float, block: int) -> tuple[State, AxisCov]:
+def kf_update(
+    x: State, cov: AxisCov, z: Vec3, var: float, block: int, observed_only: bool = False
+) -> tuple[State, AxisCov]:
     """Update with z observing the position (block POS) or the velocity (VEL) with noise var per axis:
     filterpy's update in Joseph form, P = (I - K H) P (I - K H)^T + K R K^T, per axis. With c = P H^T (the
-    observed column) and s = H P H^T + R, K = c / s and that form is P - K c^T - c K^T + s K K^T."""
+    observed column) and s = H P H^T + R, K = c / s and that form is P - K c^T - c K^T + s K K^T.
+    `observed_only`: the gain only on the observed block (the others' rows of K zero); the Joseph form
+    stays exact for any gain, so P is still the covariance of the state it gives."""
     c = tuple(cov[_INDEX[i][block]] for i in range(3))
     s = c[block] + var
-    k = tuple(ci / s for ci in c)
+    k = tuple(ci / s if not observed_only or i == block else 0.0 for i, ci in enumerate(c))
     innovation = [zi - xi for zi, xi in zip(z, x[block], strict=True)]
     x = tuple(tuple(xi + kj * e for xi, e in zip(x[j], innovation, strict=True)) for j, kj in enumerate(k))  # type: ignore[assignment]
     cov = tuple(
         p - k[i] * c[j] - c[i] * k[j] + s * k[i] * k[j] for p, (i, j) in zip(cov, _ENTRIES, strict=True)
     )  # type: ignore[assignment]
     return x, cov
+
+
+def _limit_correction(before: State, after: State, limit_m: float) -> State:
+    """`after`, with the whole state change from `before` scaled down so the position moves <= limit_m."""
+    step_m = math.dist(after[POS], before[POS])
+    if step_m <= limit_m:
+        return after
+    scale = limit_m / step_m
+    return tuple(
+        tuple(b + (a - b) * scale for a, b in zip(block, block_before, strict=True))
+        for block, block_before in zip(after, before, strict=True)
+    )  # type: ignore[return-value]
+
+
+def _limit_speed(x: State, max_speed_mps: float) -> State:
+    """The state with its velocity scaled down to at most max_speed_mps."""
+    speed = math.hypot(*x[VEL])
+    if speed <= max_speed_mps:
+        return x
+    return (x[POS], tuple(v * max_speed_mps / speed for v in x[VEL]), x[BIAS])  # type: ignore[return-value]
+
+
+def _on_floor(
+    x: State, floor: tuple[Vec3, float], feet_rel_m: np.ndarray, planted: int | None, gain: float
+) -> State:
+    """The floor as physics: the planted foot's height pulled toward the floor by `gain` (of the gap, this
+    frame), then no foot below it (the position raised, a downward velocity stopped). feet_rel_m (2, 3):
+    the feet relative to the tracked point; floor (up, offset): up . p = offset on the floor."""
+    up, offset = floor
+    pos, vel, bias = x
+    feet = np.asarray(feet_rel_m, dtype=np.float64).reshape(2, 3)
+    if not np.all(np.isfinite(feet)):
+        return x
+    base = sum(u * p for u, p in zip(up, pos, strict=True)) - offset
+    heights = [base + float(np.dot(up, f)) for f in feet]  # each foot above the floor, m
+    lift = 0.0
+    if planted is not None:
+        lift = -gain * heights[planted]
+    lift = max(lift, -min(heights))  # after it, the lowest foot is at or above the floor
+    if lift == 0.0:
+        return x
+    pos = tuple(p + lift * u for p, u in zip(pos, up, strict=True))  # type: ignore[assignment]
+    v_up = sum(v * u for v, u in zip(vel, up, strict=True))
+    if lift > 0 and v_up < 0 and min(heights) + lift <= 1e-9:  # stopped by the floor
+        vel = tuple(v - v_up * u for v, u in zip(vel, up, strict=True))  # type: ignore[assignment]
+    return (pos, vel, bias)  # type: ignore[return-value]
 
 
 class TrackerError(SiposeError):
@@ -131,7 +192,20 @@ class TrackerSettings:
     return_after_dropout_s: float = 0.1  # a dropout at least this long ramps the camera back in
     return_ramp_s: float = 0.5  # the variance inflation of T decays to 1 over this time
     return_gain: float = 100.0  # variance inflation of T on the first frame the camera is back
-    max_correction_mps: float = 10.0  # one T update moves the position by at most this x dt_s
+    # A frame's updates (dT, contact, T) move the position by at most this x dt_s beyond the prediction:
+    # 1.5 m/s is 2.5 cm a frame at 60 Hz, so a camera that comes back after a long dropout pulls the root
+    # back over some frames, never in a jump (10.0 before: 1.22 m in 9 frames after a 12 s dropout).
+    max_correction_mps: float = 1.5
+    # Physics: the body's point moves slower than this, and an acceleration input beyond this is a bad
+    # IMU sample (clipped to it), so bad input cannot throw the root into a free fall at 27 m/s.
+    max_speed_mps: float = 6.0
+    max_acc_mps2: float = 40.0
+    # The floor (set_floor): a planted foot's height is pulled to the floor at this rate (1/s; the part of
+    # the gap closed per second), and no foot goes below it. 0: no pull, the hard limit only.
+    floor_gain_per_s: float = 10.0
+    # Past this position std (per axis, m) the root is uncertain (`root_uncertain`; PoseFlags.ROOT_UNCERTAIN):
+    # a long dropout's state, honest about itself.
+    uncertain_std_m: float = 0.2
     initial_pos_std_m: float = 0.1  # std of the initial position (reset / first T)
     initial_vel_std_mps: float = 0.2  # std of the initial velocity
 
@@ -142,7 +216,15 @@ class TrackerSettings:
                 raise TrackerError(f"TrackerSettings.{f.name} = {value!r}, expected a finite number")
             if value < 0:
                 raise TrackerError(f"TrackerSettings.{f.name} = {value!r}, expected >= 0")
-        for name in ("pos_noise_m", "vel_noise_mps", "contact_vel_noise_mps", "max_correction_mps"):
+        for name in (
+            "pos_noise_m",
+            "vel_noise_mps",
+            "contact_vel_noise_mps",
+            "max_correction_mps",
+            "max_speed_mps",
+            "max_acc_mps2",
+            "uncertain_std_m",
+        ):
             if getattr(self, name) <= 0:
                 raise TrackerError(f"TrackerSettings.{name} = {getattr(self, name)!r}, expected > 0")
         if self.return_gain < 1:
@@ -173,7 +255,20 @@ class RootTracker:
 
     def __init__(self, settings: TrackerSettings = DEFAULT_TRACKER_SETTINGS) -> None:
         self.settings = settings
+        self._floor: tuple[Vec3, float] | None = None  # (up, offset): up . p = offset on the floor
         self.reset()
+
+    def set_floor(self, up_camera: np.ndarray | None, floor_m: float = 0.0) -> None:
+        """The calibrated floor in the camera frame: the points p on it have up_camera . p = floor_m
+        (up_camera: the world's unit up vector, camera frame); None: no floor. Kept over `reset`."""
+        if up_camera is None:
+            self._floor = None
+            return
+        up = np.asarray(_vec3("up_camera", up_camera))
+        norm = float(np.linalg.norm(up))
+        if not 0.5 < norm < 2.0 or not math.isfinite(floor_m):
+            raise TrackerError(f"set_floor: up {up.tolist()} is not a unit vector or floor_m is {floor_m}")
+        self._floor = (tuple((up / norm).tolist()), float(floor_m))  # type: ignore[assignment]
 
     # --- state ----------------------------------------------------------------------------------------
 
@@ -200,7 +295,7 @@ class RootTracker:
         self._x: State = (pos, vel, zero)
         self._dropout_s = 0.0  # how long the camera has been out (0 while it sees the subject)
         self._since_return_s = math.inf  # time since the camera came back after a dropout
-        self.last_pos_correction_m = 0.0  # |position change| applied by the last T update (diagnostic)
+        self.last_pos_correction_m = 0.0  # |position change| applied by the last frame's updates (diagnostic)
 
     @property
     def root_pos_camera_m(self) -> np.ndarray:
@@ -223,6 +318,16 @@ class RootTracker:
         return np.kron(axis_cov_matrix(self._cov), np.eye(3))
 
     @property
+    def position_std_m(self) -> float:
+        """The position's standard deviation per axis (m): how far the estimate may be off."""
+        return math.sqrt(max(self._cov[0], 0.0))
+
+    @property
+    def root_uncertain(self) -> bool:
+        """Whether the position std exceeds `uncertain_std_m` (after a long dropout)."""
+        return self.position_std_m > self.settings.uncertain_std_m
+
+    @property
     def in_dropout(self) -> bool:
         """Whether the last frame had no usable keypoints."""
         return self._dropout_s > 0
@@ -238,19 +343,25 @@ class RootTracker:
         contact_prob: np.ndarray,
         dt_s: float,
         foot_vel_root_rel_camera_mps: np.ndarray | None = None,
+        feet_rel_camera_m: np.ndarray | None = None,
     ) -> np.ndarray:
-        """One frame: predict over `dt_s`, fuse dT, contact and T; returns root_pos_camera_m (3,).
+        """One frame: predict over `dt_s`, fuse dT, contact and T, hold it to physics; returns
+        root_pos_camera_m (3,).
 
         acc_camera_mps2 (3,): pelvis gravity-free acceleration, camera frame. t_net (3,) m: the camera
         position measurement (edge.fusion.step.position_measurement; the network's T before), dt_net
         (3,) m/s: the network's root position and velocity, camera frame. conf_mean: mean trunk keypoint
         confidence in [0, 1]. contact_prob (2,): left / right foot. foot_vel_root_rel_camera_mps (2, 3),
-        optional: the feet's velocity relative to the root, camera frame.
+        optional: the feet's velocity relative to the root, camera frame. feet_rel_camera_m (2, 3), optional:
+        the feet's positions relative to the tracked point, camera frame, for the floor (set_floor).
         """
         s = self.settings
         if not (dt_s > 0 and math.isfinite(dt_s)):
             raise TrackerError(f"dt_s = {dt_s!r}, expected a positive number of seconds")
         acc = _vec3("acc_camera_mps2", acc_camera_mps2)
+        acc_norm = math.hypot(*acc)
+        if acc_norm > s.max_acc_mps2:  # a bad IMU sample: clipped, not integrated as it is
+            acc = tuple(a * s.max_acc_mps2 / acc_norm for a in acc)  # type: ignore[assignment]
         t_net = _vec3("t_net", t_net)
         dt_net = _vec3("dt_net", dt_net)
         contact = np.asarray(contact_prob, dtype=np.float64)
@@ -266,6 +377,7 @@ class RootTracker:
 
         # 1. predict (constant acceleration over dt)
         x, cov = kf_predict(self._x, self._cov, acc, dt_s, s.acc_noise_mps2, s.acc_bias_walk_mps2_per_sqrt_s)
+        predicted = x
 
         # 2. the network's velocity
         x, cov = kf_update(x, cov, dt_net, s.vel_noise_mps**2, VEL)
@@ -284,8 +396,7 @@ class RootTracker:
             if z_vel is not None:
                 x, cov = kf_update(x, cov, z_vel, s.contact_vel_noise_mps**2, VEL)
 
-        # 4. the network's position, unless the camera is out
-        self.last_pos_correction_m = 0.0
+        # 4. the camera's position, unless the camera is out
         if camera_sees:
             if self._dropout_s >= s.return_after_dropout_s:
                 self._since_return_s = 0.0
@@ -294,20 +405,23 @@ class RootTracker:
             if self._since_return_s < s.return_ramp_s:
                 inflation = s.return_gain ** (1.0 - self._since_return_s / s.return_ramp_s)
             var_m2 = (s.pos_noise_m / max(conf_mean, 1e-3)) ** 2 * inflation
-            before = x
-            x, cov = kf_update(x, cov, t_net, var_m2, POS)
-            step_m = math.dist(x[POS], before[POS])
-            limit_m = s.max_correction_mps * dt_s
-            if step_m > limit_m:  # the whole state correction scaled down with the position's
-                scale = limit_m / step_m
-                x = tuple(
-                    tuple(b + (a - b) * scale for a, b in zip(block, block_before, strict=True))
-                    for block, block_before in zip(x, before, strict=True)
-                )  # type: ignore[assignment]
-                step_m = limit_m
-            self.last_pos_correction_m = step_m
+            x_full, cov_full = kf_update(x, cov, t_net, var_m2, POS)
+            if math.dist(x_full[POS], predicted[POS]) <= s.max_correction_mps * dt_s:
+                x, cov = x_full, cov_full
+            else:  # catching up (after a dropout): on the position alone, or the velocity learns the catch-up
+                x, cov = kf_update(x, cov, t_net, var_m2, POS, observed_only=True)
             self._since_return_s += dt_s
         else:
             self._dropout_s += dt_s
+
+        # 5. physics: the frame's correction bounded, the speed bounded, the feet on or above the floor
+        x = _limit_correction(predicted, x, s.max_correction_mps * dt_s)
+        self.last_pos_correction_m = math.dist(x[POS], predicted[POS])
+        if feet_rel_camera_m is not None and self._floor is not None:
+            planted = None
+            if max(contact_l, contact_r) > s.contact_threshold:
+                planted = 0 if contact_l >= contact_r else 1
+            x = _on_floor(x, self._floor, feet_rel_camera_m, planted, min(1.0, s.floor_gain_per_s * dt_s))
+        x = _limit_speed(x, s.max_speed_mps)
         self._x, self._cov = x, cov
         return np.array(x[POS])

@@ -1,21 +1,19 @@
 """The fusion network of "Stereo-Inertial Poser" (Sec. III-C), nanoGPT-plain: one config, one module.
 
-Five small networks, each an MLP then ONE causal LSTM then a linear head (the paper uses Mamba blocks and says
-any causal temporal model works; onnxruntime's dynamic int8 quantises the LSTM op, DESIGN.md):
+One network, corrected geometry: an MLP over the frame's encoded inputs (edge.fusion.encoding: the pods,
+the body-frame keypoints and the pose solved from them by edge.body.ik), ONE causal LSTM for what the past
+frames tell, and a linear head fed by both the LSTM and the frame's own features. The pose is predicted as
+a correction of the geometric solution (rot6d = the IK's 6D + the head's), T as a correction of the
+camera's root measurement, so the network learns what the geometry gets wrong (noise, hidden points, the
+spine and the collars) rather than the geometry itself. The paper's five networks (TransNet, IENet,
+KENet, FusionNet, RefineNet) learn that geometry from data; with our 40 minutes of mocap and CPU training
+they left the pose to the IMUs (models/README.md, "What each change did").
 
-    TransNet   9 trunk keypoints of p_C (PE) + conf          -> T, dT (initial, camera frame)
-    IENet      pelvis-frame IMU (6D rotations, PE of acc)    -> J_IMU (24 x 3, root frame, m)
-    KENet      p_R normalised (PE) + conf                    -> J_VIS (24 x 3, root frame, m)
-    FusionNet  J_IMU, J_VIS, conf, shape, T, dT (PE), IMU    -> y (pose 6D, T, dT, contact logits);
-                                                                T, dT as corrections to TransNet's
-    RefineNet  FusionNet's y, conf, shape                    -> y = y_fusion + a residual
-
-Inputs and outputs are encoded by edge.fusion.encoding (x (B, T, N_INPUT) -> y (B, T, N_OUTPUT)). Deviation
-from the paper: J_IMU / J_VIS enter FusionNet raw (metres, about [-1, 1]) rather than positional-encoded,
-which would add 1152 inputs to the widest layer; T and dT get both raw and PE.
+The paper uses Mamba blocks and says any causal temporal model works; onnxruntime's dynamic int8 quantises
+the LSTM op (DESIGN.md).
 
 `forward` runs whole windows (training); `step` runs one frame with ALL recurrent state in one tensor
-(B, n_state), the function exported to ONNX. Both use the same LSTMs, so they give the same numbers.
+(B, n_state), the function exported to ONNX. Both use the same LSTM, so they give the same numbers.
 """
 
 from __future__ import annotations
@@ -29,18 +27,16 @@ import torch.nn as nn
 
 from edge.body.shape import TEMPLATE_DIRECTIONS
 from edge.body.skeleton import N_JOINTS, PARENTS
-from edge.fusion.encoding import ENCODING_VERSION, N_INPUT, N_OUTPUT, PE_WIDTH, X_SLICES, Y_SLICES
+from edge.fusion.encoding import ENCODING_VERSION, N_INPUT, N_OUTPUT, X_SLICES, Y_SLICES
 
-N_KP = 17
-N_J = N_JOINTS * 3  # a joint-position vector, flattened
-NETWORK_NAMES = ("trans", "ie", "ke", "fusion", "refine")
+NETWORK_NAMES = ("fusion",)  # the recurrent networks, in state order
 
 
 @dataclass
 class ModelConfig:
-    n_embd: int = 256  # MLP width in front of each LSTM
-    n_hidden: int = 128  # LSTM hidden size, per network
-    use_shape: bool = True  # False: the shape block is zeroed (the mean body), the no_shape ablation
+    n_embd: int = 384  # MLP width in front of the LSTM
+    n_hidden: int = 192  # LSTM hidden size
+    use_shape: bool = True  # False: the no_shape ablation (mean body in the inputs; true body in the loss)
     n_input: int = N_INPUT
     n_output: int = N_OUTPUT
     encoding_version: int = ENCODING_VERSION
@@ -54,13 +50,6 @@ class ModelConfig:
         unknown = set(d) - known
         assert not unknown, f"unknown ModelConfig keys {sorted(unknown)}"
         return cls(**d)
-
-
-def positional_encoding(u: torch.Tensor) -> torch.Tensor:
-    """(..., D) -> (..., D * 8): the torch twin of edge.fusion.encoding.positional_encoding, flattened."""
-    freqs = torch.pi * 2.0 ** torch.arange(PE_WIDTH, dtype=u.dtype, device=u.device)  # (4,)
-    arg = u[..., None] * freqs  # (..., D, 4)
-    return torch.cat([torch.sin(arg), torch.cos(arg)], dim=-1).flatten(-2)
 
 
 def sixd_to_matrix(sixd: torch.Tensor) -> torch.Tensor:
@@ -97,98 +86,51 @@ def forward_kinematics(rot_local: torch.Tensor, offsets_m: torch.Tensor) -> torc
     return torch.stack(pos, dim=-2)
 
 
-class Net(nn.Module):
-    """MLP (n_in -> n_embd -> n_hidden, ReLU) -> one causal LSTM (n_hidden) -> linear head."""
-
-    def __init__(self, n_in: int, n_out: int, config: ModelConfig) -> None:
-        super().__init__()
-        self.mlp = nn.Sequential(
-            nn.Linear(n_in, config.n_embd), nn.ReLU(), nn.Linear(config.n_embd, config.n_hidden), nn.ReLU()
-        )
-        self.lstm = nn.LSTM(config.n_hidden, config.n_hidden, batch_first=True)
-        self.head = nn.Linear(config.n_hidden, n_out)
-
-    def forward(
-        self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        # x (B, T, n_in); h, c (1, B, H)
-        out, (h, c) = self.lstm(self.mlp(x), (h, c))  # (B, T, H)
-        return self.head(out), h, c
-
-
 class SiposeNet(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         assert config.n_input == N_INPUT and config.n_output == N_OUTPUT, "config from another encoding"
         assert config.encoding_version == ENCODING_VERSION, (config.encoding_version, ENCODING_VERSION)
         self.config = config
-        xs = X_SLICES
-        self.n_imu = xs["imu_acc"].stop - xs["imu_rot"].start  # imu_rot + imu_root_cam + imu_acc
-        n_trunk = xs["trunk"].stop - xs["trunk"].start
-        n_kp = xs["kp"].stop - xs["kp"].start
-        n_shape = xs["shape"].stop - xs["shape"].start
-        n_fusion_in = 2 * N_J + N_KP + n_shape + 6 + 6 * 2 * PE_WIDTH + self.n_imu
-        self.trans = Net(n_trunk, 6, config)
-        self.ie = Net(self.n_imu, N_J, config)
-        self.ke = Net(n_kp, N_J, config)
-        self.fusion = Net(n_fusion_in, N_OUTPUT, config)
-        self.refine = Net(N_OUTPUT + N_KP + n_shape, N_OUTPUT, config)
-        self.n_state = 2 * len(NETWORK_NAMES) * config.n_hidden
-        # The keypoint confidences sit at every 25th value of the kp block: gather them once.
-        conf_idx = xs["kp"].start + np.arange(N_KP) * (3 * 2 * PE_WIDTH + 1) + 3 * 2 * PE_WIDTH
-        self.register_buffer("conf_idx", torch.as_tensor(conf_idx, dtype=torch.long), persistent=False)
+        self.mlp = nn.Sequential(
+            nn.Linear(N_INPUT, config.n_embd), nn.ReLU(), nn.Linear(config.n_embd, config.n_embd), nn.ReLU()
+        )
+        self.lstm = nn.LSTM(config.n_embd, config.n_hidden, batch_first=True)
+        self.head = nn.Linear(config.n_hidden + config.n_embd, N_OUTPUT)
+        # start at the geometry: the head's first output is a small correction
+        nn.init.normal_(self.head.weight, std=1e-3)
+        nn.init.zeros_(self.head.bias)
+        self.n_state = 2 * config.n_hidden
+        # y's base: the IK's 6D for the pose, the camera's root measurement for T (both taken from x)
+        base_idx = torch.full((N_OUTPUT,), -1, dtype=torch.long)
+        base_idx[Y_SLICES["rot6d"]] = torch.arange(X_SLICES["ik"].start, X_SLICES["ik"].stop)
+        base_idx[Y_SLICES["root_pos"]] = torch.arange(
+            X_SLICES["root_meas"].start, X_SLICES["root_meas"].start + 3
+        )
+        self.register_buffer("base_idx", base_idx.clamp_min(0), persistent=False)
+        self.register_buffer("base_mask", (base_idx >= 0).float(), persistent=False)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(batch, n_state) zeros: the state at the start of a sequence."""
-        return torch.zeros(batch, self.n_state, device=self.conf_idx.device)
-
-    def _split_state(self, state: torch.Tensor) -> list[torch.Tensor]:
-        # (B, n_state) -> 10 tensors (1, B, H): h, c of each network in NETWORK_NAMES order
-        return [s[None].contiguous() for s in state.split(self.config.n_hidden, dim=-1)]
+        return torch.zeros(batch, self.n_state, device=self.base_idx.device)
 
     def forward(
         self, x: torch.Tensor, state: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
         """x (B, T, N_INPUT), state (B, n_state) or None -> y (B, T, N_OUTPUT), aux, state (B, n_state)."""
-        xs = X_SLICES
-        if not self.config.use_shape:  # the mean body, whatever the caller encoded
-            x = torch.cat([x[..., : xs["shape"].start], torch.zeros_like(x[..., xs["shape"]])], dim=-1)
+        # no_shape: the shape block zeroed whatever the caller encoded (the IK and root_meas blocks carry the
+        # bone lengths they were encoded with: encode(use_shape=False) gives the mean body's)
+        if not self.config.use_shape:
+            xs = X_SLICES["shape"]
+            x = torch.cat([x[..., : xs.start], torch.zeros_like(x[..., xs]), x[..., xs.stop :]], dim=-1)
         if state is None:
             state = self.initial_state(x.shape[0])
-        hc = self._split_state(state)
-        imu = x[..., xs["imu_rot"].start : xs["imu_acc"].stop]  # (B, T, 180)
-        conf = x[..., self.conf_idx]  # (B, T, 17)
-        shape = x[..., xs["shape"]]  # (B, T, 23)
-        out_state = []
-
-        t_init, h, c = self.trans(x[..., xs["trunk"]], hc[0], hc[1])  # (B, T, 6): T, dT (y's scaling)
-        out_state += [h, c]
-        j_imu, h, c = self.ie(imu, hc[2], hc[3])  # (B, T, 72) m, root frame
-        out_state += [h, c]
-        j_vis, h, c = self.ke(x[..., xs["kp"]], hc[4], hc[5])  # (B, T, 72)
-        out_state += [h, c]
-        # T, dT scaled to about [-1, 1]; PE wants [0, 1]
-        fusion_in = torch.cat(
-            [j_imu, j_vis, conf, shape, t_init, positional_encoding(0.5 * (t_init + 1.0)), imu], dim=-1
-        )
-        y_fusion, h, c = self.fusion(fusion_in, hc[6], hc[7])  # (B, T, N_OUTPUT)
-        out_state += [h, c]
-        # FusionNet's T and dT are corrections to TransNet's (a residual: T is mostly the trunk's position)
-        root = slice(Y_SLICES["root_pos"].start, Y_SLICES["root_vel"].stop)
-        y_fusion = torch.cat(
-            [y_fusion[..., : root.start], y_fusion[..., root] + t_init, y_fusion[..., root.stop :]], dim=-1
-        )
-        delta, h, c = self.refine(torch.cat([y_fusion, conf, shape], dim=-1), hc[8], hc[9])
-        out_state += [h, c]
-        y = y_fusion + delta
-        aux = {
-            "j_imu": j_imu,
-            "j_vis": j_vis,
-            "t_init": t_init[..., 0:3],  # Y_SLICES["root_pos"] scaling
-            "dt_init": t_init[..., 3:6],  # Y_SLICES["root_vel"] scaling
-            "y_fusion": y_fusion,
-        }
-        return y, aux, torch.cat([s[0] for s in out_state], dim=-1)
+        h, c = (s[None].contiguous() for s in state.split(self.config.n_hidden, dim=-1))
+        feat = self.mlp(x)  # (B, T, n_embd)
+        out, (h, c) = self.lstm(feat, (h, c))  # (B, T, n_hidden)
+        base = x[..., self.base_idx] * self.base_mask  # (B, T, N_OUTPUT)
+        y = base + self.head(torch.cat([out, feat], dim=-1))
+        return y, {"base": base}, torch.cat([h[0], c[0]], dim=-1)
 
     def step(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One frame: x (B, N_INPUT), state (B, n_state) -> y (B, N_OUTPUT), state (B, n_state)."""
@@ -220,11 +162,10 @@ def y_rot_local(y: torch.Tensor) -> torch.Tensor:
     return torch.cat([eye, rot], dim=-3)
 
 
-# Loss weights: the paper's (Sec. III-C-3). LAMBDA_J weighs the J_IMU / J_VIS supervision like the final
-# pose's FK term (LAMBDA_PHI * LAMBDA_FK): the paper gives L2 losses for them but no weight.
+# Loss weights: the paper's (Sec. III-C-3), except the contact's: the paper's lambda_fc 0.001 left the contact
+# output flat at 0.5 after 1,733 CPU steps (models/README.md); 1.0 makes it a classifier.
 LAMBDA_PHI, LAMBDA_FK, LAMBDA_T, LAMBDA_DT = 20.0, 2.5, 5.0, 5.0
-LAMBDA_FC, LAMBDA_FS, LAMBDA_JK = 0.001, 100.0, 50.0
-LAMBDA_J = LAMBDA_PHI * LAMBDA_FK
+LAMBDA_FC, LAMBDA_FS, LAMBDA_JK = 1.0, 100.0, 50.0
 FOOT_JOINTS = (10, 11)
 
 
@@ -236,7 +177,8 @@ def _sq(a: torch.Tensor, dims: int) -> torch.Tensor:
 def _translation_losses(
     pos_y: torch.Tensor, vel_y: torch.Tensor, y_true: torch.Tensor, fps: float, mask: torch.Tensor | None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """L_T (m^2) and the cycle-consistent L_dT ((m/s)^2) of T, dT in y's scaling (B, T, 3)."""
+    """L_T (m^2) and L_dT ((m/s)^2) of T, dT in y's scaling (B, T, 3); `mask` (B, T)
+    limits L_T to the frames where the camera measured the root (in a dropout T cannot be known)."""
     from edge.fusion.encoding import T_HALF_RANGE_M, VEL_SCALE_MPS
 
     half = torch.as_tensor(T_HALF_RANGE_M, dtype=pos_y.dtype, device=pos_y.device)
@@ -245,23 +187,25 @@ def _translation_losses(
     true_vel_mps = y_true[..., Y_SLICES["root_vel"]] * VEL_SCALE_MPS
     err_t = (pos_m - true_pos_m).square().sum(-1)  # (B, T)
     err_dt = (vel_mps - true_vel_mps).square().sum(-1)
-    cycle = torch.zeros_like(err_dt)
-    cycle[:, 1:] = (vel_mps[:, 1:] - (pos_m[:, 1:] - pos_m[:, :-1]) * fps).square().sum(-1)
     if mask is None:
-        return err_t.mean(), (err_dt + cycle).mean()
+        return err_t.mean(), err_dt.mean()
     w = mask.to(err_t.dtype)
-    n = w.sum().clamp_min(1.0)
-    return (err_t * w).sum() / n, ((err_dt + cycle) * w).sum() / n
+    return (err_t * w).sum() / w.sum().clamp_min(1.0), err_dt.mean()
 
 
-def stage_losses(y: torch.Tensor, batch: dict[str, torch.Tensor], fps: float) -> dict[str, torch.Tensor]:
-    """The paper's FusionNet/RefineNet losses of one stage's output y (B, T, N_OUTPUT), unweighted.
+def sipose_loss(
+    y: torch.Tensor, aux: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], fps: float
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The paper's losses of the output y (B, T, N_OUTPUT), weighted; returns (total, the parts unweighted).
 
     batch: y_true (B, T, N_OUTPUT) from encoding.targets, rot_camera_from_root (B, T, 3, 3) true,
     j_true_m (B, T, 24, 3) true root-frame joints, offsets_m (B, 1, 24, 3) of the subject's shape,
-    contact (B, T, 2) float. Deviation: the foot-skating term weighs by the TRUE contact (the paper: the
-    predicted q), so the network cannot lower L_fs by predicting no contact.
+    contact (B, T, 2) float, root_seen (B, T) bool (the camera measured the root). Deviations: the
+    foot-skating term weighs by the TRUE contact (the paper: the predicted q), so the network cannot lower
+    L_fs by predicting no contact; L_T counts only where the camera saw the root.
     """
+    from edge.fusion.encoding import VEL_SCALE_MPS
+
     y_true = batch["y_true"]
     rot = y_rot_local(y)  # (B, T, 24, 3, 3)
     rot_true = y_rot_local(y_true)
@@ -269,7 +213,7 @@ def stage_losses(y: torch.Tensor, batch: dict[str, torch.Tensor], fps: float) ->
     l_rot = _sq(rot[:, :, 1:] - rot_true[:, :, 1:], 3)
     l_fk = _sq(pos_m - batch["j_true_m"], 2)
     l_t, l_dt = _translation_losses(
-        y[..., Y_SLICES["root_pos"]], y[..., Y_SLICES["root_vel"]], y_true, fps, None
+        y[..., Y_SLICES["root_pos"]], y[..., Y_SLICES["root_vel"]], y_true, fps, batch["root_seen"]
     )
     logits = y[..., Y_SLICES["contact_logit"]]
     l_fc = (
@@ -277,27 +221,14 @@ def stage_losses(y: torch.Tensor, batch: dict[str, torch.Tensor], fps: float) ->
         .sum(-1)
         .mean()
     )
-    # Foot skating: a foot on the ground stays put in the camera frame:
-    # R_t f_t - R_{t-1} f_{t-1} + dT_t / fps = 0
-    from edge.fusion.encoding import VEL_SCALE_MPS
-
+    # Foot skating: a planted foot stays put in the camera frame: R_t f_t - R_{t-1} f_{t-1} + dT_t / fps = 0
     feet_cam = (batch["rot_camera_from_root"][:, :, None] @ pos_m[:, :, list(FOOT_JOINTS), :, None])[..., 0]
     step_m = y[:, 1:, None, Y_SLICES["root_vel"]] * (VEL_SCALE_MPS / fps)  # (B, T-1, 1, 3)
     slide = (feet_cam[:, 1:] - feet_cam[:, :-1] + step_m).square().sum(-1)  # (B, T-1, 2)
     l_fs = (batch["contact"][:, 1:] * slide).sum(-1).mean()
     jerk = pos_m[:, 3:] - 3 * pos_m[:, 2:-1] + 3 * pos_m[:, 1:-2] - pos_m[:, :-3]
     l_jk = _sq(jerk, 2)
-    return {"phi": l_rot + LAMBDA_FK * l_fk, "t": l_t, "dt": l_dt, "fc": l_fc, "fs": l_fs, "jk": l_jk}
-
-
-def sipose_loss(
-    y: torch.Tensor, aux: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], fps: float
-) -> tuple[torch.Tensor, dict[str, float]]:
-    """Total weighted loss over RefineNet (y), FusionNet (aux y_fusion), TransNet's T/dT and J_IMU, J_VIS.
-
-    batch as `stage_losses`, plus trunk_seen (B, T) bool: TransNet is supervised only where it sees a trunk
-    keypoint (in a camera dropout it cannot know T).
-    """
+    parts = {"phi": l_rot + LAMBDA_FK * l_fk, "t": l_t, "dt": l_dt, "fc": l_fc, "fs": l_fs, "jk": l_jk}
     weights = {
         "phi": LAMBDA_PHI,
         "t": LAMBDA_T,
@@ -306,18 +237,7 @@ def sipose_loss(
         "fs": LAMBDA_FS,
         "jk": LAMBDA_JK,
     }
-    total = torch.zeros((), dtype=y.dtype, device=y.device)
-    parts: dict[str, float] = {}
-    for stage, out in (("refine", y), ("fusion", aux["y_fusion"])):
-        for name, value in stage_losses(out, batch, fps).items():
-            total = total + weights[name] * value
-            parts[f"{stage}_{name}"] = float(value.detach())
-    l_t, l_dt = _translation_losses(aux["t_init"], aux["dt_init"], batch["y_true"], fps, batch["trunk_seen"])
-    j_true = batch["j_true_m"].flatten(-2)
-    l_j_imu = _sq(aux["j_imu"] - j_true, 1)  # summed over the 72 values, as l_fk
-    l_j_vis = _sq(aux["j_vis"] - j_true, 1)
-    total = total + LAMBDA_T * l_t + LAMBDA_DT * l_dt + LAMBDA_J * (l_j_imu + l_j_vis)
-    for name, value in (("trans_t", l_t), ("trans_dt", l_dt), ("j_imu", l_j_imu), ("j_vis", l_j_vis)):
-        parts[name] = float(value.detach())
-    parts["total"] = float(total.detach())
-    return total, parts
+    total = sum(weights[k] * v for k, v in parts.items())
+    out = {k: float(v.detach()) for k, v in parts.items()}
+    out["total"] = float(total.detach())
+    return total, out

@@ -35,7 +35,6 @@ from tqdm import tqdm
 
 from edge.body.fk import forward_kinematics as fk_numpy
 from edge.body.shape import BodyShape
-from edge.body.skeleton import COCO_TRUNK9
 from edge.errors import SiposeError
 from edge.fusion.encoding import (
     T_HALF_RANGE_M,
@@ -50,6 +49,7 @@ from edge.fusion.encoding import (
 from models.model import ModelConfig, SiposeNet, forward_kinematics, offsets_from_bone_lengths, sipose_loss
 from models.model import y_rot_local as _y_rot_local
 
+UNSEEN = "unseen"  # the encoded inputs of a sequence with the camera absent (Sequence.x)
 INDEX_NAME = "index.json"
 CKPT_NAME = "ckpt.pt"
 # Held-out validation subjects (CMU numbers), one per kind of source, none ever trained on: 02 (cgspeed
@@ -70,12 +70,12 @@ class TrainConfig:
     out: str = "out/fusion"  # ckpt.pt goes here
     resume: bool = False  # continue from OUT/ckpt.pt
     # model (ModelConfig)
-    n_embd: int = 256
-    n_hidden: int = 128
+    n_embd: int = 384
+    n_hidden: int = 192
     use_shape: int = 1  # 0: the no_shape ablation (mean body in, true body in the FK loss)
     # data
     window_frames: int = 180  # 3 s at 60 Hz
-    batch_size: int = 32  # about 0.6 s a step on 2 CPU threads: about 2500 steps in 25 min
+    batch_size: int = 32
     condition_weights: dict[str, float] = field(
         default_factory=lambda: {
             "stereo": 0.35,
@@ -133,10 +133,31 @@ class Sequence:
     contact: np.ndarray  # (T, 2) bool
     j_true_m: np.ndarray  # (T, 24, 3) true joints in the canonical root frame
     kp: dict[str, dict[str, np.ndarray]]  # condition -> p_c_m, p_r_m, conf, rot_cw, t_cw
+    # condition (and UNSEEN) -> encoded x (T, N_INPUT): encoding is per frame, so a window is a slice and a
+    # camera dropout inside it is the UNSEEN rows, the same numbers as encoding the window
+    x: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
         return self.rot_local.shape[0]
+
+
+def encode_sequence(seq: Sequence, use_shape: bool) -> Sequence:
+    """`seq` with `x` filled: every condition's inputs and the camera-absent ones, encoded once."""
+    n = seq.n_frames
+    for cond, kp in list(seq.kp.items()) + [(UNSEEN, None)]:
+        first = next(iter(seq.kp.values()))
+        frames = FrameInputs(
+            seq.imu_rot,
+            seq.imu_acc,
+            (kp or first)["rot_cw"],
+            np.zeros((n, 17, 3)) if kp is None else kp["p_c_m"],
+            np.zeros((n, 17, 3)) if kp is None else kp["p_r_m"],
+            np.zeros((n, 17)) if kp is None else kp["conf"],
+            seq.bone_lengths_m,
+        )
+        seq.x[cond] = encode(frames, use_shape=use_shape)
+    return seq
 
 
 def load_sequence(path: Path, rel: str, subject: str) -> Sequence:
@@ -174,8 +195,10 @@ def load_sequence(path: Path, rel: str, subject: str) -> Sequence:
         )
 
 
-def load_dataset(data_dir: Path, show_progress: bool = True) -> tuple[list[Sequence], list[Sequence]]:
-    """(train, val) sequences; val = the files of VAL_SUBJECTS."""
+def load_dataset(
+    data_dir: Path, show_progress: bool = True, use_shape: bool = True
+) -> tuple[list[Sequence], list[Sequence]]:
+    """(train, val) sequences, encoded (`encode_sequence`); val = the files of VAL_SUBJECTS."""
     index_path = Path(data_dir) / INDEX_NAME
     if not index_path.is_file():
         raise TrainError(f"{index_path} does not exist; build the data set first: sipose dataset build")
@@ -186,33 +209,18 @@ def load_dataset(data_dir: Path, show_progress: bool = True) -> tuple[list[Seque
     for rel in tqdm(sorted(files), desc="loading", disable=not show_progress):
         info = files[rel]
         seq = load_sequence(Path(data_dir) / info["npz"], rel, str(info["subject"]))
+        seq = encode_sequence(seq, use_shape)
         (val if seq.subject in VAL_SUBJECTS else train).append(seq)
     return train, val
 
 
-def _window_batch(
-    items: list[tuple[Sequence, int, str, np.ndarray]], window: int, use_shape: bool
-) -> dict[str, torch.Tensor]:
-    """(sequence, start frame, condition, conf multiplier (window, 17)) per window -> batch tensors."""
+def _window_batch(items: list[tuple[Sequence, int, str, np.ndarray]], window: int) -> dict[str, torch.Tensor]:
+    """(sequence, start frame, condition, camera-seen mask (window,)) per window -> batch tensors."""
     x, y, rot_cam_root, j_true, bones, contact = [], [], [], [], [], []
-    for seq, start, cond, conf_mult in items:
+    for seq, start, cond, seen in items:
         sl = slice(start, start + window)
         kp = seq.kp[cond]
-        conf = kp["conf"][sl] * conf_mult
-        x.append(
-            encode(
-                FrameInputs(
-                    seq.imu_rot[sl],
-                    seq.imu_acc[sl],
-                    kp["rot_cw"],
-                    kp["p_c_m"][sl],
-                    kp["p_r_m"][sl],
-                    conf,
-                    seq.bone_lengths_m,
-                ),  # fmt: skip
-                use_shape=use_shape,
-            )
-        )
+        x.append(np.where(seen[:, None], seq.x[cond][sl], seq.x[UNSEEN][sl]))
         y.append(
             targets(seq.rot_local[sl], seq.root_pos_m[sl], seq.contact[sl], kp["rot_cw"], kp["t_cw"], seq.fps)
         )
@@ -221,7 +229,6 @@ def _window_batch(
         bones.append(seq.bone_lengths_m)
         contact.append(seq.contact[sl])
     x_t = torch.from_numpy(np.stack(x))  # (B, T, N_INPUT)
-    trunk_conf = x_t[..., X_SLICES["trunk"]].unflatten(-1, (len(COCO_TRUNK9), -1))[..., -1]  # (B, T, 9)
     return {
         "x": x_t,
         "y_true": torch.from_numpy(np.stack(y)),  # (B, T, N_OUTPUT)
@@ -229,13 +236,11 @@ def _window_batch(
         "j_true_m": torch.from_numpy(np.stack(j_true)),  # (B, T, 24, 3)
         "offsets_m": offsets_from_bone_lengths(torch.from_numpy(np.stack(bones).astype(np.float32)))[:, None],
         "contact": torch.from_numpy(np.stack(contact).astype(np.float32)),  # (B, T, 2)
-        "trunk_seen": (trunk_conf > 0).any(-1),  # (B, T)
+        "root_seen": x_t[..., X_SLICES["root_meas"].stop - 1] > 0,  # (B, T)
     }
 
 
-def sample_batch(
-    rng: np.random.Generator, seqs: list[Sequence], cfg: TrainConfig, use_shape: bool
-) -> dict[str, torch.Tensor]:
+def sample_batch(rng: np.random.Generator, seqs: list[Sequence], cfg: TrainConfig) -> dict[str, torch.Tensor]:
     """A training batch: random windows, conditions and extra dropouts (module docstring)."""
     window = cfg.window_frames
     weights = np.array([seq.n_frames - window + 1 for seq in seqs], dtype=np.float64)
@@ -248,20 +253,18 @@ def sample_batch(
         available = [i for i, c in enumerate(names) if c in seq.kp]
         p = probs[available] / probs[available].sum()
         cond = names[available[rng.choice(len(available), p=p)]]
-        conf_mult = np.ones((window, 17))
+        seen = np.ones(window, dtype=bool)
         if rng.random() < cfg.imu_only_prob:
-            conf_mult[:] = 0.0
+            seen[:] = False
         elif rng.random() < cfg.extra_dropout_prob:
             n = int(rng.uniform(*cfg.extra_dropout_s) * seq.fps)
             begin = int(rng.integers(0, window))
-            conf_mult[begin : begin + n] = 0.0
-        items.append((seq, start, cond, conf_mult))
-    return _window_batch(items, window, use_shape)
+            seen[begin : begin + n] = False
+        items.append((seq, start, cond, seen))
+    return _window_batch(items, window)
 
 
-def validation_batches(
-    seqs: list[Sequence], cfg: TrainConfig, use_shape: bool
-) -> dict[str, dict[str, torch.Tensor]]:
+def validation_batches(seqs: list[Sequence], cfg: TrainConfig) -> dict[str, dict[str, torch.Tensor]]:
     """Fixed windows of the validation subjects per VAL_CONDITIONS (the same every evaluation)."""
     window = cfg.window_frames
     seqs = [s for s in seqs if s.n_frames >= window]
@@ -275,9 +278,9 @@ def validation_batches(
     ]
     out = {}
     for cond in VAL_CONDITIONS:
-        items = [(s, start, cond, np.ones((window, 17))) for s, start in picks if cond in s.kp]
+        items = [(s, start, cond, np.ones(window, dtype=bool)) for s, start in picks if cond in s.kp]
         if items:
-            out[cond] = _window_batch(items, window, use_shape)
+            out[cond] = _window_batch(items, window)
     return out
 
 
@@ -303,6 +306,10 @@ def evaluate(model: SiposeNet, batches: dict[str, dict[str, torch.Tensor]], fps:
         out[f"{cond}_loss"] = float(loss)
         out[f"{cond}_jpe_mm"] = float(jpe_mm)
         out[f"{cond}_te_cm"] = float(100.0 * err.norm(dim=-1).mean())
+        contact_pred = y[..., Y_SLICES["contact_logit"]] > 0
+        true = batch["contact"] > 0.5
+        tp = float((contact_pred & true).sum())
+        out[f"{cond}_contact_f1"] = 2 * tp / max(2 * tp + float((contact_pred ^ true).sum()), 1.0)
     model.train()
     return out
 
@@ -315,6 +322,21 @@ def lr_at(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
     if cfg.max_minutes > 0:
         progress = max(progress, elapsed_s / (60.0 * cfg.max_minutes))
     return cfg.lr * (0.1 + 0.45 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
+
+
+CURVE_NAME = "curve.jsonl"
+
+
+def _log_curve(out_dir: Path, state: dict, steps_run: int, run_s: float) -> None:
+    """One line of OUT/curve.jsonl per validation: step, elapsed, this run's steps per second, the metrics."""
+    line = {
+        "step": state["step"],
+        "elapsed_s": round(state["elapsed_s"], 1),
+        "steps_per_s": round(steps_run / max(run_s, 1e-9), 3),
+        **{k: round(v, 3) for k, v in state["val"].items()},
+    }
+    with open(out_dir / CURVE_NAME, "a") as f:
+        f.write(json.dumps(line) + "\n")
 
 
 def save_checkpoint(path: Path, model: SiposeNet, opt: torch.optim.Optimizer, state: dict) -> None:
@@ -336,7 +358,7 @@ def train(cfg: TrainConfig) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / CKPT_NAME
     data_hash = dataset_hash(Path(cfg.data))
-    train_seqs, val_seqs = load_dataset(Path(cfg.data), cfg.progress)
+    train_seqs, val_seqs = load_dataset(Path(cfg.data), cfg.progress, use_shape)
     train_seqs = [s for s in train_seqs if s.n_frames >= cfg.window_frames]
     if not train_seqs:
         raise TrainError(
@@ -345,7 +367,7 @@ def train(cfg: TrainConfig) -> dict:
     fps = train_seqs[0].fps
     if any(s.fps != fps for s in train_seqs + val_seqs):
         raise TrainError("the data set mixes frame rates; rebuild it")
-    val_batches = {k: to_device(v, device) for k, v in validation_batches(val_seqs, cfg, use_shape).items()}
+    val_batches = {k: to_device(v, device) for k, v in validation_batches(val_seqs, cfg).items()}
 
     model = SiposeNet(ModelConfig(n_embd=cfg.n_embd, n_hidden=cfg.n_hidden, use_shape=use_shape)).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
@@ -375,6 +397,7 @@ def train(cfg: TrainConfig) -> dict:
         }
 
     start_s = time.monotonic()
+    step_before = step
     metrics: dict[str, float] = {}
     bar = tqdm(total=cfg.max_steps, initial=step, disable=not cfg.progress, desc="train")
     model.train()
@@ -385,9 +408,7 @@ def train(cfg: TrainConfig) -> dict:
             break
         for group in opt.param_groups:
             group["lr"] = lr_at(cfg, step, elapsed_s)
-        batch = to_device(
-            sample_batch(np.random.default_rng([cfg.seed, step]), train_seqs, cfg, use_shape), device
-        )
+        batch = to_device(sample_batch(np.random.default_rng([cfg.seed, step]), train_seqs, cfg), device)
         y, aux, _ = model(batch["x"])
         loss, parts = sipose_loss(y, aux, batch, fps)
         opt.zero_grad(set_to_none=True)
@@ -398,7 +419,7 @@ def train(cfg: TrainConfig) -> dict:
         bar.update(1)
         if step % cfg.log_interval == 0:
             bar.set_postfix(loss=f"{parts['total']:.3f}")
-            keys = ("refine_phi", "refine_t", "refine_dt", "j_imu", "j_vis", "trans_t")
+            keys = ("phi", "t", "dt", "fc", "fs")
             ms = 1000.0 * (time.monotonic() - log_s) / cfg.log_interval
             log_s = time.monotonic()
             line = " ".join(f"{k} {parts[k]:.4f}" for k in keys)
@@ -406,6 +427,7 @@ def train(cfg: TrainConfig) -> dict:
         if val_batches and (step % cfg.eval_interval == 0):
             metrics = evaluate(model, val_batches, fps)
             tqdm.write(f"step {step} val " + " ".join(f"{k} {v:.2f}" for k, v in metrics.items()))
+            _log_curve(out_dir, state(metrics), step - step_before, time.monotonic() - start_s)
         if step % cfg.ckpt_interval == 0:
             save_checkpoint(ckpt_path, model, opt, state(metrics))
     bar.close()

@@ -14,8 +14,18 @@ from edge import cli_eval
 from edge.body.fk import forward_kinematics
 from edge.body.keypoints import coco17_from_body
 from edge.body.shape import MEAN_BODY
-from edge.body.skeleton import N_JOINTS
-from edge.eval.harness import METRIC_KEYS, EvalError, EvalSettings, evaluate, find_bvh_files, format_table
+from edge.body.skeleton import FOOT_JOINTS, N_JOINTS
+from edge.eval.harness import (
+    CONTACT_KEYS,
+    METRIC_KEYS,
+    EvalError,
+    EvalSettings,
+    _inputs_for,
+    evaluate,
+    find_bvh_files,
+    floor_height_m,
+    format_table,
+)
 from edge.eval.methods import (
     METHODS,
     EvalInputs,
@@ -28,6 +38,8 @@ from edge.eval.methods import (
     hold_last_valid,
     register_method,
 )
+from edge.eval.synthesis import SynthSettings, synthesize_session
+from edge.mocap.retarget import load_motion
 from edge.paths import shared_data_dir
 from edge.synth.conditions import CONDITION_NAMES
 from edge.synth.stereo import OAK_D, look_at, observe_body
@@ -101,7 +113,7 @@ def test_camera_only_method_uses_the_subjects_own_shape() -> None:
 
 
 def test_registry_refuses_duplicates_and_unknown_names() -> None:
-    assert {"camera_only", "imu_dead_reckoning", "rest_pose"} <= set(METHODS)
+    assert {"camera_only", "imu_dead_reckoning", "keypoint_ik", "rest_pose"} <= set(METHODS)
     with pytest.raises(MethodError, match="already registered"):
         register_method(FunctionMethod("camera_only", frozenset(), lambda inputs: Prediction()))
     with pytest.raises(MethodError, match="unknown method 'nope'"):
@@ -113,6 +125,9 @@ def test_registry_refuses_duplicates_and_unknown_names() -> None:
 # --- harness -------------------------------------------------------------------------------------
 
 REAL_FILE = "cmu_asfamc/16/16_22.bvh.gz"  # a 2.5 s walk with the subject's own bone lengths
+# The model-free methods: the shipped fusion artifacts may lag the checkout's encoding (then loading them
+# fails), and these tests are about the harness, not about the trained models.
+BASELINES: tuple[str, ...] = ("camera_only", "imu_dead_reckoning", "keypoint_ik", "rest_pose")
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +139,7 @@ def real_bvh() -> Path:
 
 @pytest.fixture(scope="module")
 def report(real_bvh: Path) -> dict:
-    settings = EvalSettings(seconds_per_file=1.5, seed=3)
+    settings = EvalSettings(methods=BASELINES, seconds_per_file=1.5, seed=3)
     return evaluate([real_bvh], settings, progress=False)
 
 
@@ -148,16 +163,31 @@ def test_report_layout_and_nulls(report: dict) -> None:
     assert any("no PVE" in note for note in report["notes"])
     for block in report["conditions"].values():
         rows = block["methods"]
-        # The baselines always; the fusion methods too where the shipped models are present.
-        assert {"camera_only", "imu_dead_reckoning", "rest_pose"} <= set(rows) <= set(METHODS)
+        assert set(rows) == set(BASELINES)  # every baseline has its inputs under every condition
         for row in rows.values():
-            assert set(row) == {*METRIC_KEYS, "frames"}
+            assert set(row) == {*METRIC_KEYS, "per_joint_mm", *CONTACT_KEYS, "frames"}
             assert row["frames"] == 90
+            # per_joint_mm: 24 floats exactly where there is a pose, averaging to its JPE (rounded to 0.01)
+            if row["jpe_mm"] is None:
+                assert row["per_joint_mm"] is None
+            else:
+                assert len(row["per_joint_mm"]) == N_JOINTS
+                assert all(isinstance(v, float) for v in row["per_joint_mm"])
+                assert np.mean(row["per_joint_mm"]) == pytest.approx(row["jpe_mm"], abs=0.01)
+            for key in CONTACT_KEYS:
+                assert row[key] is None or (isinstance(row[key], float) and 0.0 <= row[key] <= 1.0)
+        # only keypoint_ik estimates contact; the others have no contact row at all
+        for name in ("camera_only", "imu_dead_reckoning", "rest_pose"):
+            assert all(rows[name][key] is None for key in CONTACT_KEYS)
         assert rows["camera_only"]["jpe_mm"] is None and rows["camera_only"]["fs_mm"] is None
         assert rows["imu_dead_reckoning"]["angle_deg"] is None
         assert rows["rest_pose"]["te_cm"] is None and rows["rest_pose"]["jerk_km_s3"] == pytest.approx(0.0)
         assert rows["rest_pose"]["jpe_mm"] > 20.0  # walking is far from a T-pose
+        # the masked joints (the root among them) are identity in both: no error there
+        assert rows["rest_pose"]["per_joint_mm"][0] == 0.0
     assert report["inputs"]["n_files"] == 1 and report["inputs"]["frames"] == 90
+    # ideal keypoints: keypoint_ik's feet stand when the labels say so (F1 measured 0.86 on these 1.5 s)
+    assert report["conditions"]["ideal"]["methods"]["keypoint_ik"]["contact_f1"] > 0.7
     json.dumps(report)  # JSON-able as it stands
 
 
@@ -183,9 +213,13 @@ def test_dead_reckoning_drifts(report: dict, real_bvh: Path) -> None:
 
 
 def test_same_seed_same_report(report: dict, real_bvh: Path) -> None:
-    again = evaluate([real_bvh], EvalSettings(seconds_per_file=1.5, seed=3), progress=False)
+    again = evaluate(
+        [real_bvh], EvalSettings(methods=BASELINES, seconds_per_file=1.5, seed=3), progress=False
+    )
     assert again["conditions"] == report["conditions"]
-    other = evaluate([real_bvh], EvalSettings(seconds_per_file=1.5, seed=4), progress=False)
+    other = evaluate(
+        [real_bvh], EvalSettings(methods=BASELINES, seconds_per_file=1.5, seed=4), progress=False
+    )
     assert other["conditions"]["noise5"] != report["conditions"]["noise5"]
 
 
@@ -208,7 +242,7 @@ def test_cli_writes_the_report_and_prints_the_table(
     cli_eval.register(parser.add_subparsers(dest="group"))
     out = tmp_path / "r" / "report.json"
     argv = ["eval", "--bvh", str(real_bvh), "--condition", "ideal", "--condition", "noise15"]
-    argv += ["--seconds-per-file", "0.5", "--report", str(out), "--no-progress"]
+    argv += ["--methods", *BASELINES, "--seconds-per-file", "0.5", "--report", str(out), "--no-progress"]
     args = parser.parse_args(argv)
     assert args.func(args) == 0
     printed = capsys.readouterr().out
@@ -216,3 +250,31 @@ def test_cli_writes_the_report_and_prints_the_table(
     assert set(written["conditions"]) == {"ideal", "noise15"}
     assert format_table(written) in printed
     assert "camera_only" in printed and "no PVE" in printed
+
+
+# --- the floor -----------------------------------------------------------------------------------
+
+
+def test_floor_height_is_a_low_percentile_of_the_planted_foot_heights() -> None:
+    left, right = FOOT_JOINTS
+    pos_m = np.full((5, N_JOINTS, 3), 9.0)  # every other joint far off: only the feet may count
+    pos_m[:, left, 1] = [0.10, 0.02, 0.03, 0.40, 0.05]
+    pos_m[:, right, 1] = [0.04, 0.50, 0.01, 0.12, 0.30]
+    contact = np.array([[0, 1], [1, 0], [1, 1], [0, 1], [1, 0]], dtype=bool)
+    # planted: 0.01 0.02 0.03 0.04 0.05 0.12 (0.40 and 0.50 are lifted) -> the 5th percentile, 0.015 (a box
+    # climbed would raise the median, not the ground)
+    planted = [0.02, 0.03, 0.05, 0.04, 0.01, 0.12]
+    assert floor_height_m(pos_m, contact) == pytest.approx(np.percentile(planted, 5.0), abs=1e-12)
+    assert floor_height_m(pos_m, contact) == pytest.approx(0.0125, abs=1e-12)
+    assert floor_height_m(pos_m, np.zeros((5, 2), dtype=bool)) is None
+
+
+def test_inputs_carry_a_floor_under_the_real_feet(real_bvh: Path) -> None:
+    motion = load_motion(real_bvh)
+    session = synthesize_session(motion, ("ideal",), 0, REAL_FILE, SynthSettings())
+    floor_y_m = _inputs_for(session, "ideal").floor_y_m
+    assert floor_y_m is not None and np.isfinite(floor_y_m)
+    feet_y_m = motion.pos_world_m[:, list(FOOT_JOINTS), 1]
+    # a walk stands on its floor: the lowest foot within a few cm of it, the median foot not far above
+    assert abs(floor_y_m - feet_y_m.min()) < 0.03
+    assert floor_y_m <= np.median(feet_y_m) + 1e-9

@@ -129,7 +129,7 @@ def test_missing_and_mismatched_models_are_refused(artifacts: Path, tmp_path: Pa
         meta_path.write_text(json.dumps(changed))
         return FusionModel.load(NAME, model_dir=tmp_path)
 
-    with pytest.raises(FusionModelError, match="n_input = 852, but"):
+    with pytest.raises(FusionModelError, match=f"n_input = {encoding.N_INPUT - 1}, but"):
         load_with(top={"n_input": encoding.N_INPUT - 1})
     with pytest.raises(FusionModelError, match="acc_scale_mps2 = 9.81"):
         load_with(constants={"acc_scale_mps2": 9.81})

@@ -6,14 +6,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from edge.body.skeleton import FOOT_JOINTS, N_JOINTS, PARENTS
+from edge.body.skeleton import FOOT_JOINTS, JOINT_INDEX, N_JOINTS, PARENTS
 from edge.eval import metrics
 from edge.eval.metrics import (
     MetricInputError,
     angle_deg,
+    contact_counts,
+    contact_scores,
     fs_mm,
     jerk_km_s3,
+    joint_errors_mm,
     jpe_mm,
+    per_joint_mm,
     pose_jerk_km_s3,
     sip_deg,
     te_cm,
@@ -192,3 +196,73 @@ def test_metrics_on_real_mocap() -> None:
     assert pose_jerk_km_s3(jittery, motion.shape, motion.fps) > 3 * pose_jerk_km_s3(
         truth, motion.shape, motion.fps
     )
+
+
+def test_per_joint_errors_average_to_the_jpe() -> None:
+    offsets = toy_offsets_m(2)
+    rng = np.random.default_rng(4)
+    n = 7
+    pred = Rotation.random(n * N_JOINTS, random_state=rng).as_matrix().reshape(n, N_JOINTS, 3, 3)
+    true = Rotation.random(n * N_JOINTS, random_state=rng).as_matrix().reshape(n, N_JOINTS, 3, 3)
+    errors = joint_errors_mm(pred, true, offsets)
+    assert errors.shape == (n, N_JOINTS)
+    per_joint = per_joint_mm(errors)
+    assert per_joint.shape == (N_JOINTS,)
+    np.testing.assert_allclose(per_joint, errors.mean(axis=0), rtol=1e-12)
+    assert per_joint.mean() == pytest.approx(jpe_mm(pred, true, offsets), rel=1e-12)
+    assert jpe_mm(pred, true, offsets) > 10.0
+    # no frames: nothing to average, but still one value per joint
+    empty = per_joint_mm(np.zeros((0, N_JOINTS)))
+    assert empty.shape == (N_JOINTS,) and np.isnan(empty).all()
+
+
+def test_a_joint_error_shows_on_that_joint_only() -> None:
+    # The head is a leaf: turning the neck moves it and nothing else.
+    offsets = toy_offsets_m()
+    neck, head = JOINT_INDEX["Neck"], JOINT_INDEX["Head"]
+    assert PARENTS[head] == neck and head not in PARENTS
+    rotvec = [0.2, -0.9, 0.4]
+    n = 5
+    pred = with_joint_rotated(n, neck, rotvec)
+    pred[:3, neck] = np.eye(3)  # wrong in 2 of the 5 frames only
+    moved = Rotation.from_rotvec(rotvec).as_matrix() @ offsets[head] - offsets[head]
+    expected = np.zeros(N_JOINTS)
+    expected[head] = np.linalg.norm(moved) * 1000.0 * 2 / n
+    assert expected[head] > 10.0
+    np.testing.assert_allclose(
+        per_joint_mm(joint_errors_mm(pred, rest_pose(n), offsets)), expected, atol=1e-9
+    )
+
+
+def test_contact_counts_and_scores_of_a_hand_made_case() -> None:
+    pred = np.array([[1, 0], [1, 1], [0, 1], [0, 0], [1, 0], [1, 1]], dtype=bool)
+    true = np.array([[1, 0], [0, 1], [1, 1], [0, 0], [1, 1], [0, 0]], dtype=bool)
+    # TP: (0,L) (1,R) (2,R) (4,L) = 4; FP: (1,L) (5,L) (5,R) = 3; FN: (2,L) (4,R) = 2
+    assert contact_counts(pred, true) == (4, 3, 2)
+    precision, recall, f1 = contact_scores(4, 3, 2)
+    assert precision == pytest.approx(4 / 7) and recall == pytest.approx(4 / 6)
+    assert f1 == pytest.approx(2 * precision * recall / (precision + recall), rel=1e-12)
+    assert contact_scores(*contact_counts(true, true)) == (1.0, 1.0, 1.0)
+
+
+def test_contact_scores_are_nan_where_there_is_nothing_to_count() -> None:
+    assert all(np.isnan(v) for v in contact_scores(0, 0, 0))
+    # nothing predicted: no precision, but the missed contacts give recall and F1 of 0
+    precision, recall, f1 = contact_scores(*contact_counts(np.zeros((4, 2), bool), np.ones((4, 2), bool)))
+    assert np.isnan(precision) and recall == 0.0 and f1 == 0.0
+    # nothing true: no recall, and every prediction is a false positive
+    precision, recall, f1 = contact_scores(*contact_counts(np.ones((4, 2), bool), np.zeros((4, 2), bool)))
+    assert precision == 0.0 and np.isnan(recall) and f1 == 0.0
+
+
+def test_new_metrics_refuse_bad_shapes() -> None:
+    with pytest.raises(MetricInputError, match=r"expected \(T, 2\)"):
+        contact_counts(np.zeros((5, 2), bool), np.zeros((4, 2), bool))
+    with pytest.raises(MetricInputError, match=r"expected \(T, 2\)"):
+        contact_counts(np.zeros((5, 3), bool), np.zeros((5, 3), bool))
+    with pytest.raises(MetricInputError, match=r"expected \(T, 2\)"):
+        contact_counts(np.zeros(5, bool), np.zeros(5, bool))
+    with pytest.raises(MetricInputError, match="rot_local_true"):
+        joint_errors_mm(rest_pose(3), rest_pose(4), toy_offsets_m())
+    with pytest.raises(MetricInputError, match=r"\(T, 24, 3, 3\)"):
+        joint_errors_mm(np.zeros((3, 23, 3, 3)), rest_pose(3), toy_offsets_m())

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import socket
 import time
 
@@ -13,13 +12,12 @@ from edge.body.rotations import matrix_to_quat
 from edge.body.sensor_sites import ROT_ZUP_FROM_YUP
 from edge.body.shape import MEAN_BODY
 from edge.calibration.store import Calibration
-from edge.fusion.encoding import encode_keypoints
 from edge.fusion.inference import FusionModel
 from edge.fusion.step import FusionPipeline
 from edge.output.pose import PoseFlags
 from edge.output.udp import UdpPoseSender, decode_pose
 from edge.perception.stage import LiftedKeypoints
-from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings, with_network_inputs
+from edge.pipeline import SITE_LOCATIONS, KeypointMailbox, Pipeline, PipelineSettings
 from edge.pods.manager import TickSample
 from edge.pods.resample import Resampled
 
@@ -145,37 +143,3 @@ def test_step_many_gives_the_poses_of_step_in_turn(model: FusionModel) -> None:
         np.testing.assert_allclose(a.root_pos_m, b.root_pos_m, atol=1e-9)
         np.testing.assert_allclose(a.root_vel_mps, b.root_vel_mps, atol=1e-9)
     assert one.counters == many.counters
-
-
-def test_keypoints_encoded_on_arrival_give_the_same_poses(model: FusionModel) -> None:
-    """The live camera thread encodes each frame for the network as it arrives (with_network_inputs): a
-    tick that uses those inputs gives the poses of one that encodes the keypoints itself, with unseen
-    frames among them."""
-    t0 = 70.0
-    tick_times = [t0 + k / 60 for k in range(20)]
-    # every 5th frame stale (the mailbox gives that tick the frame before), every 7th the subject unseen
-    kps = [keypoints(t if k % 5 else t - 0.2) for k, t in enumerate(tick_times)]
-    kps = [LiftedKeypoints.unseen(kp.t_capture_s) if k % 7 == 6 else kp for k, kp in enumerate(kps)]
-    kps[0] = keypoints(t0)
-    box = KeypointMailbox()
-    twin = FusionModel.load(model.onnx_path)  # its own recurrent state: the two pipelines step in turn
-    raw = Pipeline(calibration(), FusionPipeline(model, MEAN_BODY), PipelineSettings())
-    pre = Pipeline(calibration(), FusionPipeline(twin, MEAN_BODY), PipelineSettings())
-    raw.fusion.reset()
-    pre.fusion.reset()
-    for t, kp in zip(tick_times, kps, strict=True):
-        encoded = with_network_inputs(kp)
-        assert (encoded.network_inputs is not None) == kp.seen
-        if kp.seen:
-            np.testing.assert_array_equal(
-                encoded.network_inputs, encode_keypoints(kp.p_c_m, kp.p_r_m, kp.conf)
-            )
-        box.put(encoded, arrived_s=t)
-        boxed, _ = box.for_tick(t, pre.settings)
-        plain = None if boxed is None else dataclasses.replace(boxed, network_inputs=None)
-        a, b = raw.step(t, ticks(t, t), plain), pre.step(t, ticks(t, t), boxed)
-        assert a.flags == b.flags
-        np.testing.assert_array_equal(a.rot_local, b.rot_local)
-        np.testing.assert_array_equal(a.root_pos_m, b.root_pos_m)
-    assert raw.counters == pre.counters
-    assert 0 < raw.counters.camera_missing_ticks < 20 and raw.counters.camera_ticks > 10

@@ -256,6 +256,7 @@ def test_the_tracker_is_filterpys_filter() -> None:
         tracker.update(scene["acc"][i], scene["t_net"][i], scene["dt_net"][i], float(scene["conf"][i]),
                        contact[i], DT_S)  # fmt: skip
         reference.predict(u=scene["acc"][i][:, None], B=b_mat, F=f_mat, Q=q_mat)
+        predicted = reference.x.copy()  # the correction limit counts from here: all of a frame's updates
         reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.vel_noise_mps**2, H=h_vel)
         if contact[i, 0] > settings.contact_threshold:
             reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.contact_vel_noise_mps**2, H=h_vel)
@@ -269,17 +270,115 @@ def test_the_tracker_is_filterpys_filter() -> None:
                 if since_return_s < settings.return_ramp_s
                 else 1.0
             )
-            before = reference.x.copy()
-            reference.update(
-                scene["t_net"][i][:, None], R=eye3 * (settings.pos_noise_m / conf) ** 2 * inflation, H=h_pos
-            )
-            step_m = np.linalg.norm(reference.x[:3, 0] - before[:3, 0])
-            if step_m > settings.max_correction_mps * DT_S:
-                reference.x = before + (reference.x - before) * (settings.max_correction_mps * DT_S / step_m)
+            r_mat = eye3 * (settings.pos_noise_m / conf) ** 2 * inflation
+            x_pre, p_pre = reference.x.copy(), reference.P.copy()
+            reference.update(scene["t_net"][i][:, None], R=r_mat, H=h_pos)
+            if np.linalg.norm(reference.x[:3, 0] - predicted[:3, 0]) > settings.max_correction_mps * DT_S:
+                # catching up: the gain on the position rows only, P by the Joseph form (exact for any gain)
+                gain = p_pre @ h_pos.T @ np.linalg.inv(h_pos @ p_pre @ h_pos.T + r_mat)
+                gain[3:] = 0.0
+                i_kh = np.eye(9) - gain @ h_pos
+                reference.x = x_pre + gain @ (scene["t_net"][i][:, None] - h_pos @ x_pre)
+                reference.P = i_kh @ p_pre @ i_kh.T + gain @ r_mat @ gain.T
             since_return_s += DT_S
         else:
             dropout_s += DT_S
+        step_m = np.linalg.norm(reference.x[:3, 0] - predicted[:3, 0])
+        limit_m = settings.max_correction_mps * DT_S
+        if step_m > limit_m:
+            reference.x = predicted + (reference.x - predicted) * (limit_m / step_m)
         np.testing.assert_allclose(tracker.root_pos_camera_m, reference.x[:3, 0], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tracker.root_vel_camera_mps, reference.x[3:6, 0], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tracker.acc_bias_camera_mps2, reference.x[6:, 0], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tracker.covariance, reference.P, rtol=1e-9, atol=1e-12)
+
+
+# The camera frame of these scenes: y is down (OpenCV), so the world's up is -y; the floor at y = 1.0 m.
+UP_CAMERA = np.array([0.0, -1.0, 0.0])
+FLOOR_M = -1.0  # up . p on the floor
+FEET_REL_M = np.array([[0.1, 0.9, 0.0], [-0.1, 0.9, 0.0]])  # 0.9 m below the tracked point: standing
+
+
+def test_bad_imu_input_in_a_long_dropout_is_no_free_fall() -> None:
+    """The issue's case: the camera gone and the IMU reporting a steady 9.81 m/s^2 downward (a lost gravity
+    compensation). Without physics the root fell 20 m; with it, it stays on the floor and under the speed
+    limit, and the state says it is uncertain."""
+    settings = TrackerSettings()
+    tracker = RootTracker(settings)
+    tracker.set_floor(UP_CAMERA, FLOOR_M)
+    start = np.array([0.0, 0.1, 3.0])  # feet exactly on the floor: 0.1 + 0.9 = 1.0
+    tracker.reset(start, np.zeros(3))
+    n = int(12 * FPS)
+    acc_down = -9.81 * UP_CAMERA
+    heights, speeds, uncertain = np.empty(n), np.empty(n), np.empty(n, dtype=bool)
+    for i in range(n):
+        pos = tracker.update(acc_down, np.zeros(3), np.zeros(3), 0.0, np.zeros(2), DT_S, None, FEET_REL_M)
+        heights[i] = min(UP_CAMERA @ (pos + f) - FLOOR_M for f in FEET_REL_M)
+        speeds[i] = np.linalg.norm(tracker.root_vel_camera_mps)
+        uncertain[i] = tracker.root_uncertain
+    assert heights.min() >= -1e-9, heights.min()  # never below the floor
+    assert speeds.max() <= settings.max_speed_mps + 1e-9
+    assert uncertain[-1] and not uncertain[0]
+    # without a floor the same input falls freely (what the floor prevents)
+    free = RootTracker(settings)
+    free.reset(start, np.zeros(3))
+    for _ in range(n):
+        pos = free.update(acc_down, np.zeros(3), np.zeros(3), 0.0, np.zeros(2), DT_S)
+    assert UP_CAMERA @ pos < -10.0
+
+
+def test_a_planted_foot_holds_the_height_through_a_dropout() -> None:
+    """A network dT biased upward in a 5 s dropout: the planted foot pulled to the floor keeps the root's
+    height within a few cm, where the filter alone drifts by tens of cm."""
+    n = int(5 * FPS)
+    acc = np.zeros((n, 3))
+    dt_net = 0.15 * UP_CAMERA  # m/s, the network's error
+    contact = np.tile([0.9, 0.1], (n, 1))
+    start = np.array([0.0, 0.1, 3.0])
+
+    def final_height_error_m(with_floor: bool) -> float:
+        tracker = RootTracker(TrackerSettings(acc_bias_std_mps2=0.0, acc_bias_walk_mps2_per_sqrt_s=0.0))
+        if with_floor:
+            tracker.set_floor(UP_CAMERA, FLOOR_M)
+        tracker.reset(start, np.zeros(3))
+        for i in range(n):
+            pos = tracker.update(acc[i], np.zeros(3), dt_net, 0.0, contact[i], DT_S, None, FEET_REL_M)
+        return abs(float(UP_CAMERA @ (pos - start)))
+
+    assert final_height_error_m(True) < 0.03
+    assert final_height_error_m(False) > 0.3
+
+
+def test_a_long_dropouts_error_is_corrected_a_bounded_step_at_a_time() -> None:
+    """12 s without the camera leave the root 1 m off; when the camera returns the root walks back at most
+    max_correction_mps * dt a frame beyond the motion, never in a jump, and the uncertain flag clears."""
+    settings = TrackerSettings()
+    tracker = RootTracker(settings)
+    true_pos = np.array([0.0, 0.1, 3.0])
+    tracker.reset(true_pos + np.array([1.0, 0.0, 0.0]), np.zeros(3))  # where the dropout left it
+    for _ in range(int(12 * FPS)):
+        tracker.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, np.zeros(2), DT_S)
+    assert tracker.root_uncertain
+    steps = []
+    pos_before = tracker.root_pos_camera_m
+    for _ in range(int(3 * FPS)):
+        pos = tracker.update(np.zeros(3), true_pos, np.zeros(3), 0.9, np.zeros(2), DT_S)
+        steps.append(np.linalg.norm(pos - pos_before))
+        pos_before = pos
+    assert max(steps) <= settings.max_correction_mps * DT_S + 1e-9
+    assert max(steps) > 0.5 * settings.max_correction_mps * DT_S  # it does correct
+    assert np.linalg.norm(pos - true_pos) < 0.05
+    assert not tracker.root_uncertain
+
+
+def test_floor_and_physics_settings_are_checked() -> None:
+    tracker = RootTracker()
+    with pytest.raises(TrackerError, match="unit vector"):
+        tracker.set_floor(np.zeros(3), 0.0)
+    with pytest.raises(TrackerError, match="max_speed_mps"):
+        TrackerSettings(max_speed_mps=0.0)
+    tracker.set_floor(UP_CAMERA, FLOOR_M)
+    tracker.reset()  # the floor is kept over a reset
+    assert tracker._floor is not None
+    tracker.set_floor(None)
+    assert tracker._floor is None

@@ -1,8 +1,10 @@
-"""models/train.py on a tiny data set built from two real BVH files: overfit, smoke train, resume, CLI."""
+"""models/train.py on a tiny data set built from two real BVH files: encoded sequences and windows, camera
+dropouts, overfit, smoke train with its curve, resume, CLI."""
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -13,13 +15,17 @@ torch = pytest.importorskip("torch")
 from test_dataset_build import make_tiny_mocap  # noqa: E402
 
 from edge import cli_train  # noqa: E402
-from edge.fusion.encoding import N_INPUT, N_OUTPUT, decode  # noqa: E402
+from edge.fusion.encoding import N_INPUT, N_OUTPUT, X_SLICES, FrameInputs, decode, encode, targets  # noqa: E402
 from models.dataset import DatasetSettings, build_dataset  # noqa: E402
 from models.model import ModelConfig, SiposeNet, sipose_loss  # noqa: E402
 from models.train import (  # noqa: E402
     CKPT_NAME,
+    CURVE_NAME,
+    UNSEEN,
+    Sequence,
     TrainConfig,
     TrainError,
+    _window_batch,
     dataset_hash,
     load_dataset,
     sample_batch,
@@ -27,6 +33,7 @@ from models.train import (  # noqa: E402
 )
 
 WINDOW = 30  # the tiny files hold about 45 frames at 60 Hz
+VAL_KEYS = {f"{c}_{m}" for c in ("stereo", "dropout") for m in ("loss", "jpe_mm", "te_cm", "contact_f1")}
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +45,11 @@ def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def tiny_seqs(tiny_data: Path) -> tuple[list[Sequence], list[Sequence]]:
+    return load_dataset(tiny_data, show_progress=False)
+
+
 def _cfg(data: Path, out: Path, **kw: object) -> TrainConfig:
     base = dict(
         data=str(data), out=str(out), n_embd=32, n_hidden=16, window_frames=WINDOW, batch_size=4,
@@ -47,26 +59,116 @@ def _cfg(data: Path, out: Path, **kw: object) -> TrainConfig:
     return TrainConfig(**(base | kw))
 
 
-def test_split_is_by_subject_and_batches_are_well_formed(tiny_data: Path) -> None:
-    train_seqs, val_seqs = load_dataset(tiny_data, show_progress=False)
+def _encode_window(
+    seq: Sequence, cond: str, start: int, seen: np.ndarray, use_shape: bool = True
+) -> np.ndarray:
+    """The window encoded from scratch, the camera's confidences 0 where `seen` is False."""
+    sl = slice(start, start + WINDOW)
+    kp = seq.kp[cond]
+    conf = np.where(seen[:, None], kp["conf"][sl], 0.0)
+    frames = FrameInputs(
+        seq.imu_rot[sl],
+        seq.imu_acc[sl],
+        kp["rot_cw"],
+        kp["p_c_m"][sl],
+        kp["p_r_m"][sl],
+        conf,
+        seq.bone_lengths_m,
+    )
+    return encode(frames, use_shape=use_shape)
+
+
+def test_split_is_by_subject_and_batches_are_well_formed(
+    tiny_data: Path, tiny_seqs: tuple[list[Sequence], list[Sequence]]
+) -> None:
+    train_seqs, val_seqs = tiny_seqs
     assert {s.subject for s in train_seqs} == {"16"} and {s.subject for s in val_seqs} == {"02"}
+    # every sequence is encoded once per condition and without the camera, frame for frame
+    for seq in train_seqs + val_seqs:
+        assert set(seq.x) == {"stereo", "dropout", UNSEEN}
+        assert all(x.shape == (seq.n_frames, N_INPUT) and x.dtype == np.float32 for x in seq.x.values())
+        assert np.all(seq.x[UNSEEN][:, X_SLICES["kp_conf"]] == 0.0)
+        assert np.all(seq.x[UNSEEN][:, X_SLICES["root_meas"]] == 0.0)
     cfg = _cfg(tiny_data, tiny_data, imu_only_prob=0.5)
-    batch = sample_batch(np.random.default_rng(0), train_seqs, cfg, use_shape=True)
+    batch = sample_batch(np.random.default_rng(0), train_seqs, cfg)
     assert batch["x"].shape == (4, WINDOW, N_INPUT) and batch["y_true"].shape == (4, WINDOW, N_OUTPUT)
+    assert batch["root_seen"].shape == (4, WINDOW) and batch["root_seen"].dtype == torch.bool
     assert torch.isfinite(batch["x"]).all()
     # the same seed and step give the same batch
-    again = sample_batch(np.random.default_rng(0), train_seqs, cfg, use_shape=True)
+    again = sample_batch(np.random.default_rng(0), train_seqs, cfg)
     torch.testing.assert_close(again["x"], batch["x"], atol=0, rtol=0)
-    # targets are the truth: the decoded root matches the camera-frame root of the sequence
+    # targets are the truth: the decoded root lies in the camera's box
     out = decode(batch["y_true"].numpy())
     assert np.all(np.abs(out.root_pos_camera_m[..., 2]) < 12.0)
+    # imu_only windows have no keypoints and no root measurement at all
+    dark = sample_batch(np.random.default_rng(0), train_seqs, _cfg(tiny_data, tiny_data, imu_only_prob=1.0))
+    assert torch.all(dark["x"][..., X_SLICES["kp_conf"]] == 0) and not dark["root_seen"].any()
+    assert torch.all(dark["x"][..., X_SLICES["ik_seen"]] == 0)
 
 
-def test_overfit_one_batch(tiny_data: Path) -> None:
+def test_windows_are_slices_of_the_encoding(tiny_seqs: tuple[list[Sequence], list[Sequence]]) -> None:
+    seq = tiny_seqs[0][0]
+    start = seq.n_frames - WINDOW - 3
+    seen = np.ones(WINDOW, dtype=bool)
+    batch = _window_batch([(seq, start, "stereo", seen)], WINDOW)
+    x = batch["x"][0].numpy()
+    np.testing.assert_array_equal(x, seq.x["stereo"][start : start + WINDOW])
+    # encoding once per sequence = encoding the window (encode is per frame)
+    np.testing.assert_allclose(x, _encode_window(seq, "stereo", start, seen), atol=1e-6)
+    kp = seq.kp["stereo"]
+    sl = slice(start, start + WINDOW)
+    y_true = targets(
+        seq.rot_local[sl], seq.root_pos_m[sl], seq.contact[sl], kp["rot_cw"], kp["t_cw"], seq.fps
+    )
+    np.testing.assert_array_equal(batch["y_true"][0].numpy(), y_true)
+    np.testing.assert_array_equal(batch["root_seen"][0].numpy(), x[:, X_SLICES["root_meas"].stop - 1] > 0)
+
+
+def test_a_camera_dropout_in_a_window_takes_the_unseen_rows(
+    tiny_seqs: tuple[list[Sequence], list[Sequence]],
+) -> None:
+    seq = tiny_seqs[0][0]
+    start = 4
+    seen = np.ones(WINDOW, dtype=bool)
+    seen[8:19] = False
+    all_seen = np.ones(WINDOW, dtype=bool)
+    batch = _window_batch([(seq, start, "stereo", seen), (seq, start, "stereo", all_seen)], WINDOW)
+    x = batch["x"][0].numpy()
+    sl = np.arange(start, start + WINDOW)
+    np.testing.assert_array_equal(x[seen], seq.x["stereo"][sl[seen]])
+    np.testing.assert_array_equal(x[~seen], seq.x[UNSEEN][sl[~seen]])
+    assert np.abs(x[~seen] - seq.x["stereo"][sl[~seen]]).max() > 0.01  # the dropout did change them
+    # the same numbers as encoding the window with the camera's confidences 0 on those frames
+    np.testing.assert_allclose(x, _encode_window(seq, "stereo", start, seen), atol=1e-6)
+    # no root measurement and no shaped IK in the dropout; the truth is the same either way
+    assert not batch["root_seen"][0, torch.from_numpy(~seen)].any()
+    assert batch["root_seen"][1].all()
+    assert np.all(x[~seen][:, X_SLICES["ik_seen"]] == 0.0)
+    torch.testing.assert_close(batch["y_true"][0], batch["y_true"][1], atol=0, rtol=0)
+    # every condition's dropout rows are its own camera's (UNSEEN is encoded once, with one camera pose)
+    for cond in seq.kp:
+        x_cond = _window_batch([(seq, start, cond, seen)], WINDOW)["x"][0].numpy()
+        np.testing.assert_allclose(x_cond, _encode_window(seq, cond, start, seen), atol=1e-6, err_msg=cond)
+
+
+def test_use_shape_false_encodes_the_mean_body(
+    tiny_data: Path, tiny_seqs: tuple[list[Sequence], list[Sequence]]
+) -> None:
+    mean_train, _ = load_dataset(tiny_data, show_progress=False, use_shape=False)
+    seq, seq_mean = tiny_seqs[0][0], mean_train[0]
+    assert np.all(seq_mean.x["stereo"][:, X_SLICES["shape"]] == 0.0)
+    assert np.abs(seq.x["stereo"][:, X_SLICES["shape"]]).max() > 0.01  # a subject's own bone lengths
+    seen = np.ones(WINDOW, dtype=bool)
+    np.testing.assert_allclose(
+        seq_mean.x["stereo"][:WINDOW], _encode_window(seq, "stereo", 0, seen, use_shape=False), atol=1e-6
+    )
+
+
+def test_overfit_one_batch(tiny_data: Path, tiny_seqs: tuple[list[Sequence], list[Sequence]]) -> None:
     torch.manual_seed(0)
-    train_seqs, _ = load_dataset(tiny_data, show_progress=False)
+    train_seqs, _ = tiny_seqs
     cfg = _cfg(tiny_data, tiny_data, batch_size=2)
-    batch = sample_batch(np.random.default_rng(1), train_seqs, cfg, use_shape=True)
+    batch = sample_batch(np.random.default_rng(1), train_seqs, cfg)
     model = SiposeNet(ModelConfig(n_embd=64, n_hidden=32))
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     losses = []
@@ -80,7 +182,11 @@ def test_overfit_one_batch(tiny_data: Path) -> None:
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 
-def test_smoke_train_writes_a_checkpoint_and_resumes(tiny_data: Path, tmp_path: Path) -> None:
+def _curve(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / CURVE_NAME).read_text().splitlines()]
+
+
+def test_smoke_train_writes_a_checkpoint_and_a_curve_and_resumes(tiny_data: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     state = train(_cfg(tiny_data, out))
     ckpt_path = out / CKPT_NAME
@@ -88,12 +194,23 @@ def test_smoke_train_writes_a_checkpoint_and_resumes(tiny_data: Path, tmp_path: 
     assert ckpt["step"] == 4 and state["step"] == 4
     assert ckpt["data_hash"] == dataset_hash(tiny_data)
     assert ckpt["encoding"]["n_input"] == N_INPUT and "optimizer" in ckpt
-    assert {"stereo_jpe_mm", "stereo_te_cm", "dropout_te_cm"} <= set(ckpt["val"])
+    assert VAL_KEYS <= set(ckpt["val"])
+    assert all(0.0 <= ckpt["val"][f"{c}_contact_f1"] <= 1.0 for c in ("stereo", "dropout"))
     model = SiposeNet.from_checkpoint(ckpt_path)
     assert model.config.n_hidden == 16
-    # resume runs steps 4..6 only, from the saved weights
+    # one curve line per validation (eval_interval 2: steps 2 and 4)
+    curve = _curve(out)
+    assert [line["step"] for line in curve] == [2, 4]
+    for line in curve:
+        assert VAL_KEYS <= set(line) and line["steps_per_s"] > 0 and line["elapsed_s"] >= 0
+        assert all(np.isfinite(line[k]) for k in VAL_KEYS)
+    assert curve[0]["elapsed_s"] <= curve[1]["elapsed_s"]
+    # resume runs steps 4..6 only, from the saved weights, and appends to the curve
     resumed = train(_cfg(tiny_data, out, max_steps=6, resume=True))
     assert resumed["step"] == 6 and torch.load(ckpt_path, weights_only=True)["step"] == 6
+    curve = _curve(out)
+    assert [line["step"] for line in curve] == [2, 4, 6]
+    assert curve[2]["steps_per_s"] > 0 and curve[2]["elapsed_s"] >= curve[1]["elapsed_s"]
     with pytest.raises(TrainError, match="model config"):
         train(_cfg(tiny_data, out, max_steps=7, resume=True, n_hidden=8))
 

@@ -108,6 +108,8 @@ def run_fusion(
     pipeline = FusionPipeline(model, inputs.shape, use_shape, tracker_settings)
     rot_cw = np.asarray(inputs.rot_camera_from_world, dtype=np.float64)
     t_cw = np.asarray(inputs.t_camera_from_world_m, dtype=np.float64)
+    if inputs.floor_y_m is not None:
+        pipeline.set_floor(rot_cw, t_cw, inputs.floor_y_m)
     pipeline.reset(rot_cw @ inputs.root_pos0_m + t_cw, rot_cw @ inputs.root_vel0_mps)
     out, root_cam, _ = pipeline.run(frames, 1.0 / inputs.fps)
     return SequenceResult(out.rot_local, root_cam, out.root_pos_camera_m, out.contact_prob)

@@ -4,12 +4,15 @@ For every BVH file (or every `.bvh` / `.bvh.gz` under a folder, recursively) it 
 (edge.mocap.retarget.load_motion, 60 Hz), optionally keeps only its first `seconds_per_file` seconds,
 synthesises the sensors (edge.eval.synthesis: IMU once per file, keypoints per condition), runs every
 registered method whose inputs are there, and scores it with edge.eval.metrics against the truth.
-Each metric is the frames-weighted mean over the files; a metric the method cannot produce is None.
+Each metric is the frames-weighted mean over the files (contact scores: from the counts summed over the
+files); a metric the method cannot produce is None.
 
 Report layout (`evaluate` returns it, `write_report` stores it as JSON):
 
     {"conditions": {COND: {"methods": {METHOD: {"jpe_mm", "angle_deg", "sip_deg", "te_cm",
-                                                "jerk_km_s3", "fs_mm", "frames"}}}},
+                                                "jerk_km_s3", "fs_mm", "per_joint_mm" (24 values,
+                                                JOINT_NAMES order), "contact_precision",
+                                                "contact_recall", "contact_f1", "frames"}}}},
      "notes": [...], "inputs": {...}}
 
 Files that fail to load are skipped with a warning and counted in `inputs.skipped`; when none loads, or
@@ -49,6 +52,8 @@ NOTES: tuple[str, ...] = (
     "displacement of the predicted foot joints while the truth has that foot in contact (edge.synth.contact)",
     "inputs: synthetic IMU (edge.synth.imu) and stereo keypoints (edge.synth.stereo) per condition from "
     "real mocap; methods see the subject's true bone lengths and the true initial root position/velocity",
+    "per_joint_mm: the JPE of each joint, in JOINT_NAMES order; contact_precision / recall / f1: the "
+    "method's foot contact against edge.synth.contact's labels, from counts summed over files and feet",
     "every metric is the frames-weighted mean over files; null = the method does not estimate it",
 )
 
@@ -115,14 +120,37 @@ def _inputs_for(session: Session, condition: str) -> EvalInputs:
         t_camera_from_world_m=stereo.camera.t_camera_from_world_m,
         root_pos0_m=root[0].copy(),
         root_vel0_mps=vel0,
+        floor_y_m=floor_height_m(motion.pos_world_m, session.contact),
     )
 
 
-def score(prediction: Prediction, motion: Motion, contact_true: np.ndarray) -> dict[str, float | None]:
-    """The metrics of one prediction against the true `motion` (None where the method gives no input)."""
-    out: dict[str, float | None] = dict.fromkeys(METRIC_KEYS)
+FLOOR_PERCENTILE = 5.0
+"""The floor is this percentile of the planted feet's heights: the ground, not a box the subject climbs
+(CMU subject 01 stands on a 0.5 m box for most of some takes; the median would put the floor there)."""
+
+
+def floor_height_m(pos_world_m: np.ndarray, contact: np.ndarray) -> float | None:
+    """The floor as the live calibration has it (world y of the foot joints standing on the ground): the
+    FLOOR_PERCENTILE-th percentile of the feet's heights while the labels say they are planted; None
+    without a planted frame."""
+    from edge.body.skeleton import FOOT_JOINTS
+
+    feet_y = np.asarray(pos_world_m)[:, list(FOOT_JOINTS), 1]  # (T, 2)
+    planted = feet_y[np.asarray(contact, dtype=bool)]
+    return float(np.percentile(planted, FLOOR_PERCENTILE)) if planted.size else None
+
+
+CONTACT_KEYS: tuple[str, ...] = ("contact_precision", "contact_recall", "contact_f1")
+
+
+def score(prediction: Prediction, motion: Motion, contact_true: np.ndarray) -> dict[str, object]:
+    """The metrics of one prediction against the true `motion` (None where the method gives no input):
+    METRIC_KEYS as floats, `per_joint_mm` as 24 floats, `contact_counts` as (tp, fp, fn)."""
+    out: dict[str, object] = dict.fromkeys((*METRIC_KEYS, "per_joint_mm", "contact_counts"))
     if prediction.rot_local is not None:
-        out["jpe_mm"] = metrics.jpe_mm(prediction.rot_local, motion.rot_local, motion.shape)
+        errors_mm = metrics.joint_errors_mm(prediction.rot_local, motion.rot_local, motion.shape)
+        out["jpe_mm"] = float(np.mean(errors_mm)) if errors_mm.size else None
+        out["per_joint_mm"] = metrics.per_joint_mm(errors_mm).tolist()
         out["angle_deg"] = metrics.angle_deg(prediction.rot_local, motion.rot_local)
         out["sip_deg"] = metrics.sip_deg(prediction.rot_local, motion.rot_local)
         out["jerk_km_s3"] = metrics.pose_jerk_km_s3(prediction.rot_local, motion.shape, motion.fps)
@@ -131,30 +159,52 @@ def score(prediction: Prediction, motion: Motion, contact_true: np.ndarray) -> d
     if prediction.rot_local is not None and prediction.root_pos_m is not None:
         pos_pred_m, _ = forward_kinematics(prediction.rot_local, motion.shape, prediction.root_pos_m)
         out["fs_mm"] = metrics.fs_mm(pos_pred_m, contact_true)
-    return {k: (None if v is None or not math.isfinite(v) else float(v)) for k, v in out.items()}
+    if prediction.contact is not None:
+        out["contact_counts"] = metrics.contact_counts(prediction.contact, contact_true)
+    for k in METRIC_KEYS:
+        v = out[k]
+        out[k] = None if v is None or not math.isfinite(v) else float(v)  # type: ignore[arg-type]
+    return out
 
 
 class _Accumulator:
-    """Frames-weighted sums per (condition, method, metric)."""
+    """Frames-weighted sums per (condition, method, metric); summed contact counts."""
 
     def __init__(self) -> None:
-        self.sums: dict[tuple[str, str, str], float] = {}
+        self.sums: dict[tuple[str, str, str], float | np.ndarray] = {}
         self.weights: dict[tuple[str, str, str], int] = {}
         self.frames: dict[tuple[str, str], int] = {}
+        self.contact: dict[tuple[str, str], np.ndarray] = {}
 
-    def add(self, condition: str, method: str, scores: dict[str, float | None], frames: int) -> None:
+    def add(self, condition: str, method: str, scores: dict[str, object], frames: int) -> None:
         self.frames[condition, method] = self.frames.get((condition, method), 0) + frames
-        for key, value in scores.items():
-            if value is not None:
-                k = (condition, method, key)
-                self.sums[k] = self.sums.get(k, 0.0) + value * frames
-                self.weights[k] = self.weights.get(k, 0) + frames
+        for key in (*METRIC_KEYS, "per_joint_mm"):
+            value = scores.get(key)
+            if value is None:
+                continue
+            value = np.asarray(value, dtype=np.float64)
+            if not np.all(np.isfinite(value)):
+                continue
+            k = (condition, method, key)
+            self.sums[k] = self.sums.get(k, 0.0) + value * frames
+            self.weights[k] = self.weights.get(k, 0) + frames
+        counts = scores.get("contact_counts")
+        if counts is not None:
+            key2 = (condition, method)
+            self.contact[key2] = self.contact.get(key2, np.zeros(3, np.int64)) + np.asarray(counts)
 
-    def result(self, condition: str, method: str) -> dict[str, float | int | None]:
-        row: dict[str, float | int | None] = {}
+    def result(self, condition: str, method: str) -> dict[str, object]:
+        row: dict[str, object] = {}
         for key in METRIC_KEYS:
             w = self.weights.get((condition, method, key), 0)
-            row[key] = self.sums[condition, method, key] / w if w else None
+            row[key] = float(self.sums[condition, method, key]) / w if w else None
+        w = self.weights.get((condition, method, "per_joint_mm"), 0)
+        per_joint = self.sums.get((condition, method, "per_joint_mm"))
+        row["per_joint_mm"] = None if not w else [round(float(v) / w, 2) for v in per_joint]  # type: ignore[union-attr]
+        counts = self.contact.get((condition, method))
+        scores = (None, None, None) if counts is None else metrics.contact_scores(*counts.tolist())
+        for key, value in zip(CONTACT_KEYS, scores, strict=True):
+            row[key] = None if value is None or not math.isfinite(value) else float(value)
         row["frames"] = self.frames.get((condition, method), 0)
         return row
 

@@ -22,6 +22,10 @@ Baselines that need no trained model:
   (quadratically in the accelerometer bias): it shows why IMU-only translation drifts.
 - `rest_pose`: every frame the T-pose, no root: the floor of the pose metrics that any method using
   the sensors must beat.
+- `keypoint_ik`: the pose solved per frame from the root-relative keypoints, the pods' bone orientations
+  and the subject's bone lengths alone (edge.body.ik, closed form, no training, no temporal state); root
+  from the hips and the pelvis pod (edge.body.keypoints.root_from_hips_m); contact where its own foot
+  joints move slower than the labeller's threshold. The geometric floor the trained fusion must beat.
 
 Trained methods plug in with `register_method(method)` under their own name.
 """
@@ -34,7 +38,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from edge.body.keypoints import HIP_KEYPOINTS, hip_centre, hip_centre_to_pelvis_body_m
+from edge.body.keypoints import HIP_KEYPOINTS, hip_centre, hip_centre_to_pelvis_body_m, root_from_hips_m
 from edge.body.shape import MEAN_BODY, BodyShape
 from edge.body.skeleton import IMU_SITE_ORDER, N_JOINTS
 from edge.errors import SiposeError
@@ -65,6 +69,7 @@ class EvalInputs:
     t_camera_from_world_m: np.ndarray  # (3,): p_camera = R p_world + t
     root_pos0_m: np.ndarray  # (3,) true root position at frame 0, world
     root_vel0_mps: np.ndarray  # (3,) true root velocity at frame 0, world
+    floor_y_m: float | None = None  # the floor's world height (foot joints standing), as a calibration has it
 
 
 @dataclass(frozen=True)
@@ -210,6 +215,31 @@ def _imu_dead_reckoning(inputs: EvalInputs) -> Prediction:
     )
 
 
+def _keypoint_ik(inputs: EvalInputs) -> Prediction:
+    from edge.body.fk import forward_kinematics
+    from edge.body.ik import keypoint_ik
+    from edge.synth.contact import foot_contact
+
+    if inputs.imu is None or inputs.stereo is None:
+        raise MethodError("keypoint_ik needs IMU data and stereo keypoints")
+    rot_cw = np.asarray(inputs.rot_camera_from_world, dtype=np.float64)
+    rot_world_from_bone = inputs.imu.rot_world_from_bone()  # (T, 6, 3, 3)
+    # the pose from the root-relative keypoints (a few cm of noise), not from p_C (whose depth is 17 cm
+    # off at 4 m on the OAK-D): the limbs' directions do not need the body's distance
+    rot_local, _ = keypoint_ik(
+        inputs.stereo.p_r_m, inputs.stereo.conf, rot_cw @ rot_world_from_bone, inputs.shape
+    )
+    rot_world_from_pelvis = rot_world_from_bone[:, IMU_SITE_ORDER.index("pelvis")]
+    rot_local[:, 0] = rot_world_from_pelvis
+    # the root from the hips and the pelvis pod (edge.fusion.step's camera measurement), in the world
+    root_cam_m, valid = root_from_hips_m(
+        inputs.stereo.p_c_m, inputs.stereo.conf, rot_cw @ rot_world_from_pelvis, inputs.shape
+    )
+    root_m = hold_last_valid((root_cam_m - inputs.t_camera_from_world_m) @ rot_cw, valid)
+    pos_m, _ = forward_kinematics(rot_local, inputs.shape, root_m)
+    return Prediction(rot_local=rot_local, root_pos_m=root_m, contact=foot_contact(pos_m, inputs.fps))
+
+
 def _rest_pose(inputs: EvalInputs) -> Prediction:
     return Prediction(rot_local=np.broadcast_to(np.eye(3), (inputs.n_frames, N_JOINTS, 3, 3)).copy())
 
@@ -223,6 +253,14 @@ register_method(
         frozenset({NEEDS_IMU}),
         _imu_dead_reckoning,
         "root from the pelvis accel, twice integrated",
+    )
+)
+register_method(
+    FunctionMethod(
+        "keypoint_ik",
+        frozenset({NEEDS_IMU, NEEDS_KEYPOINTS}),
+        _keypoint_ik,
+        "pose from keypoints, pods and bone lengths by geometry (no training)",
     )
 )
 register_method(FunctionMethod("rest_pose", frozenset(), _rest_pose, "T-pose every frame: the pose floor"))

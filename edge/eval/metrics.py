@@ -12,11 +12,15 @@ the same, then runs forward kinematics with the TRUE shape and no root translati
 - `sip_deg`: the same over the hips and shoulders only (`SIP_JOINTS` = 1, 2, 16, 17).
 - `jerk_km_s3`: mean over frames and joints of |x[t+3] - 3x[t+2] + 3x[t+1] - x[t]| * fps^3, in km/s^3,
   of the predicted joint positions of that masked, root-fixed FK (PIP's "Jitter Error (km/s^3)").
+- `per_joint_mm`: the JPE of each of the 24 joints (mean over frames), to see which joints are wrong.
 - `te_cm`: mean over frames of |root_pred - root_true|, in cm, both in one fixed frame (the paper's
   absolute translation error in the camera/world frame; a rigid change of frame does not change it).
 - `fs_mm`: foot skating, the mean displacement (mm) of a predicted foot joint (`FOOT_JOINTS`) between
   frames t-1 and t, over the (frame, foot) pairs where the ground truth has that foot in contact at both
   t-1 and t (contact labels from `edge.synth.contact.foot_contact` on the true motion).
+
+- contact precision / recall / F1 of predicted foot contact against those labels, from summed counts
+  (`contact_counts`, `contact_scores`), so files weigh by their frames.
 
 Pure functions over arrays; each returns a Python float (NaN when there is nothing to average).
 """
@@ -73,12 +77,42 @@ def _mean_or_nan(values: np.ndarray) -> float:
     return float(np.mean(values)) if values.size else float("nan")
 
 
-def jpe_mm(rot_local_pred: np.ndarray, rot_local_true: np.ndarray, shape: BodyShape | np.ndarray) -> float:
-    """Mean joint position error (mm) over the 24 joints, pelvis-aligned, both posed on the true `shape`."""
+def joint_errors_mm(
+    rot_local_pred: np.ndarray, rot_local_true: np.ndarray, shape: BodyShape | np.ndarray
+) -> np.ndarray:
+    """(T, 24) position error (mm) of every joint, pelvis-aligned, both posed on the true `shape`."""
     pred, true = _check_pair(rot_local_pred, rot_local_true)
     pos_pred_m, _ = masked_fk(pred, shape)  # (T, 24, 3)
     pos_true_m, _ = masked_fk(true, shape)
-    return _mean_or_nan(np.linalg.norm(pos_pred_m - pos_true_m, axis=-1)) * 1000.0
+    return np.linalg.norm(pos_pred_m - pos_true_m, axis=-1) * 1000.0
+
+
+def jpe_mm(rot_local_pred: np.ndarray, rot_local_true: np.ndarray, shape: BodyShape | np.ndarray) -> float:
+    """Mean joint position error (mm) over the 24 joints, pelvis-aligned, both posed on the true `shape`."""
+    return _mean_or_nan(joint_errors_mm(rot_local_pred, rot_local_true, shape))
+
+
+def per_joint_mm(joint_errors: np.ndarray) -> np.ndarray:
+    """(24,) mean over the frames of `joint_errors_mm`'s (T, 24); NaN without frames."""
+    errors = np.asarray(joint_errors, dtype=np.float64)
+    return errors.mean(axis=0) if errors.shape[0] else np.full(errors.shape[1:], np.nan)
+
+
+def contact_counts(contact_pred: np.ndarray, contact_true: np.ndarray) -> tuple[int, int, int]:
+    """(true positives, false positives, false negatives) of (T, 2) bool foot-contact predictions."""
+    pred = np.asarray(contact_pred, dtype=bool)
+    true = np.asarray(contact_true, dtype=bool)
+    if pred.shape != true.shape or pred.ndim != 2 or pred.shape[1] != 2:
+        raise MetricInputError(f"contact shapes {pred.shape} (pred) and {true.shape} (true), expected (T, 2)")
+    return int(np.sum(pred & true)), int(np.sum(pred & ~true)), int(np.sum(~pred & true))
+
+
+def contact_scores(tp: int, fp: int, fn: int) -> tuple[float, float, float]:
+    """(precision, recall, F1) from contact counts; NaN where a ratio has nothing to count."""
+    precision = tp / (tp + fp) if tp + fp else float("nan")
+    recall = tp / (tp + fn) if tp + fn else float("nan")
+    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else float("nan")
+    return precision, recall, f1
 
 
 def _global_angle_errors_deg(rot_local_pred: np.ndarray, rot_local_true: np.ndarray) -> np.ndarray:

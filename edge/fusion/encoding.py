@@ -1,26 +1,31 @@
 """The fusion network's input and output encoding, defined once (training, export metadata and runtime).
 
 Pure numpy, vectorised over any leading dims (`...` below: a frame, a sequence (T,), a batch (B, T)).
-Paper: "Stereo-Inertial Poser", Sec. III-C; TransPose for the IMU normalisation.
+Paper: "Stereo-Inertial Poser", Sec. III-C; TransPose for the IMU normalisation. Version 2: everything the
+pose needs is expressed in the body frame that the pelvis pod gives (heading-free, metric), and the pose
+solved by geometry (edge.body.ik) is an input, which the network corrects (models/README.md has the
+measurements behind this: the paper's per-frame min-max keypoints in the camera frame left the pose to the
+IMUs at our data size).
 
 Input x (..., N_INPUT), float32, blocks in this order (`X_SLICES`):
 
 - `imu_rot`       5 x 6D   bone orientations of the five non-pelvis pods relative to the pelvis,
                            R_root^T R_i (IMU_SITE_ORDER[1:]); 6D = first two matrix columns (Zhou et al.)
-- `imu_root_cam`  6D       the pelvis orientation in the CAMERA frame, R_camera_from_world R_root
-- `imu_acc`       6 x 3 x 8  PE of the accelerations in the pelvis frame / ACC_SCALE_MPS2, mapped from
-                           [-1, 1] to [0, 1]: the pelvis's own R_root^T a_root, the others relative to it,
-                           R_root^T (a_i - a_root) (TransPose's normalisation)
-- `trunk`         9 x (3 x 8 + 1)  TransNet's input: COCO_TRUNK9 keypoints of p_C scaled to [0, 1] by the
-                           fixed camera-frame box P_C_LO_M..P_C_HI_M, PE, then the confidence
-- `kp`            17 x (3 x 8 + 1) KENet's input: root-relative p_R normalised per frame and per axis to
-                           [0, 1] by the min and max over the seen keypoints, PE, then the confidence
+- `imu_up`        3        the world's up (+Y) in the pelvis frame: the pelvis's tilt
+- `imu_acc`       6 x 3    accelerations in the pelvis frame / ACC_SCALE_MPS2: the pelvis's own
+                           R_root^T a_root, the others relative to it, R_root^T (a_i - a_root) (TransPose)
+- `cam_root`      6D       the pelvis orientation in the CAMERA frame, R_camera_from_root (for T and dT)
+- `root_meas`     3 + 1    the root from the lifted hips and the pelvis pod (edge.body.keypoints.
+                           root_from_hips_m), camera frame, (T - T_CENTRE_M) / T_HALF_RANGE_M, then its
+                           confidence (the mean trunk keypoint confidence; 0 and 0 without both hips)
+- `kp`            17 x 3   the root-relative keypoints p_R in the pelvis frame, R_camera_from_root^T p_R,
+                           metres (0 where unseen)
+- `kp_conf`       17       their confidences (0 = not seen)
+- `ik`            23 x 6D  the local rotations of joints 1..23 solved by edge.body.ik.keypoint_ik from
+                           p_R, the pods and the bone lengths (where the camera does not see a chain, the
+                           pods-only fallback of that module)
+- `ik_seen`       23       1 where the keypoints shaped that joint's IK rotation, else 0
 - `shape`         23       bone lengths / MEAN_BODY bone lengths - 1 (zeros = the mean body; SHAPE_SCALE_M)
-
-PE (NeRF, width PE_WIDTH = 4): u in [0, 1] -> [sin(2^k pi u) for k < 4] + [cos(2^k pi u) for k < 4]. A
-keypoint with confidence 0 has all its PE values 0 (not the PE of a meaningless 0 m), so "not seen" is one
-unambiguous input. u outside [0, 1] is not clipped: the k = 0 pair is unique on [-0.5, 1.5), so a subject
-up to half a box beyond the box still encodes unambiguously.
 
 Output y (..., N_OUTPUT) (`Y_SLICES`), what the network predicts:
 
@@ -39,29 +44,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edge.body.ik import POD_CHAIN_MIN_CONF, keypoint_ik
+from edge.body.keypoints import root_from_hips_m
 from edge.body.rotations import matrix_to_6d, sixd_to_matrix
-from edge.body.shape import MEAN_BODY
+from edge.body.shape import MEAN_BODY, BodyShape
 from edge.body.skeleton import COCO_TRUNK9, IMU_SITE_ORDER, N_BONES, N_JOINTS
 from edge.fusion import FusionError
 
-ENCODING_VERSION = 1
+ENCODING_VERSION = 2
 """Bump when any constant or block below changes meaning: stored in checkpoints and NAME.json."""
 
 ACC_SCALE_MPS2 = 30.0
 """Accelerations are divided by this (TransPose's acc_scale)."""
-PE_WIDTH = 4
-"""NeRF positional-encoding frequencies 2^0..2^3: 2 * PE_WIDTH values per scalar."""
-PE_VALUES = 2 * PE_WIDTH
 
-# The fixed camera-frame box that scales p_C into [0, 1] (metres, OpenCV axes). The synthesised camera stands
-# 2-6 m from the subject's mean pelvis at 1-1.5 m height (edge.synth.stereo.CameraPlacement), the subjects
-# walk a few metres, and the OAK-D sees +-0.73 z sideways: x +-5 m, y (down) +-3 m, z 0-12 m hold them all.
+# The fixed camera-frame box that scales T into about [-1, 1] (metres, OpenCV axes). The synthesised camera
+# stands 2-6 m from the subject's mean pelvis at 1-1.5 m height (edge.synth.stereo.CameraPlacement), the
+# subjects walk a few metres, and the OAK-D sees +-0.73 z sideways: x +-5 m, y (down) +-3 m, z 0-12 m.
 P_C_LO_M = np.array([-5.0, -3.0, 0.0])
 P_C_HI_M = np.array([5.0, 3.0, 12.0])
-# The output T is scaled into about [-1, 1] by the same box; dT per second by a walking speed.
 T_CENTRE_M = 0.5 * (P_C_LO_M + P_C_HI_M)
 T_HALF_RANGE_M = 0.5 * (P_C_HI_M - P_C_LO_M)
-VEL_SCALE_MPS = 2.0
+VEL_SCALE_MPS = 2.0  # dT per second is scaled by a walking speed
 
 # Shape = bone lengths / MEAN_BODY lengths - 1, i.e. (l - mean) / mean; the two collar bones have mean
 # length 0 (the mocap puts the collar joints on the neck), so their divisor is floored at 5 cm.
@@ -69,8 +72,9 @@ SHAPE_SCALE_M = np.maximum(MEAN_BODY.bone_lengths_m, 0.05)
 
 N_IMU = len(IMU_SITE_ORDER)  # 6, pelvis first
 N_KP = 17
-N_TRUNK = len(COCO_TRUNK9)
-_MIN_SPAN_M = 1e-3  # per-axis span below which p_R normalisation maps the axis to 0.5
+PELVIS = IMU_SITE_ORDER.index("pelvis")
+TRUNK = list(COCO_TRUNK9)
+_UP_WORLD = np.array([0.0, 1.0, 0.0])
 
 
 def _build_slices(blocks: list[tuple[str, int]]) -> tuple[dict[str, slice], int]:
@@ -84,19 +88,27 @@ def _build_slices(blocks: list[tuple[str, int]]) -> tuple[dict[str, slice], int]
 X_SLICES, N_INPUT = _build_slices(
     [
         ("imu_rot", (N_IMU - 1) * 6),
-        ("imu_root_cam", 6),
-        ("imu_acc", N_IMU * 3 * PE_VALUES),
-        ("trunk", N_TRUNK * (3 * PE_VALUES + 1)),
-        ("kp", N_KP * (3 * PE_VALUES + 1)),
+        ("imu_up", 3),
+        ("imu_acc", N_IMU * 3),
+        ("cam_root", 6),
+        ("root_meas", 4),
+        ("kp", N_KP * 3),
+        ("kp_conf", N_KP),
+        ("ik", (N_JOINTS - 1) * 6),
+        ("ik_seen", N_JOINTS - 1),
         ("shape", N_BONES),
     ]
 )
-# The trunk and kp blocks, adjacent in x: everything a camera frame alone gives (encode_keypoints).
-KEYPOINT_SLICE = slice(X_SLICES["trunk"].start, X_SLICES["kp"].stop)
-N_KEYPOINT_INPUTS = KEYPOINT_SLICE.stop - KEYPOINT_SLICE.start
 Y_SLICES, N_OUTPUT = _build_slices(
     [("rot6d", (N_JOINTS - 1) * 6), ("root_pos", 3), ("root_vel", 3), ("contact_logit", 2)]
 )
+
+
+def _broadcasts_to(shape: tuple[int, ...], lead: tuple[int, ...]) -> bool:
+    """Whether leading dims `shape` broadcast to `lead` (fewer dims, each equal or 1)."""
+    if len(shape) > len(lead):
+        return False
+    return all(a in (1, b) for a, b in zip(shape[::-1], lead[::-1], strict=False))
 
 
 @dataclass(frozen=True)
@@ -108,8 +120,6 @@ class FrameInputs:
     rot_camera_from_world (..., 3, 3): the camera alignment (p_cam = R p_world + t).
     p_c_m (..., 17, 3): lifted COCO-17 keypoints, camera frame; p_r_m (..., 17, 3): root-relative ones.
     conf (..., 17): keypoint confidence, 0 = not seen. bone_lengths_m (..., 23): the body shape.
-    keypoint_inputs (..., N_KEYPOINT_INPUTS), optional: `encode_keypoints` of p_c_m, p_r_m and conf,
-    already computed (the live pipeline encodes a camera frame on the camera's thread, as it arrives).
     """
 
     imu_rot_world_from_bone: np.ndarray
@@ -119,7 +129,6 @@ class FrameInputs:
     p_r_m: np.ndarray
     conf: np.ndarray
     bone_lengths_m: np.ndarray
-    keypoint_inputs: np.ndarray | None = None
 
     def leading_shape(self) -> tuple[int, ...]:
         """The leading dims, checked against every field's trailing shape."""
@@ -133,12 +142,11 @@ class FrameInputs:
             "conf": (N_KP,),
             "bone_lengths_m": (N_BONES,),
         }
-        if self.keypoint_inputs is not None:
-            expected["keypoint_inputs"] = (N_KEYPOINT_INPUTS,)
         for name, tail in expected.items():
             shape = np.shape(getattr(self, name))
             # Broadcastable leading dims are fine (e.g. one camera pose or one shape for a whole sequence).
-            if shape[len(shape) - len(tail) :] != tail or len(shape) - len(tail) > len(lead):
+            own_lead = shape[: len(shape) - len(tail)]
+            if shape[len(shape) - len(tail) :] != tail or not _broadcasts_to(own_lead, lead):
                 raise FusionError(f"{name} has shape {shape}, expected {lead + tail} (leading dims {lead})")
         return lead
 
@@ -153,15 +161,6 @@ class FrameOutputs:
     contact_prob: np.ndarray  # (..., 2) left, right
 
 
-_PE_FREQS = np.pi * 2.0 ** np.arange(PE_WIDTH)  # (4,)
-
-
-def positional_encoding(u: np.ndarray) -> np.ndarray:
-    """(..., D) values in about [0, 1] -> (..., D, 8): sin(2^k pi u) for k < 4, then cos(2^k pi u)."""
-    arg = np.asarray(u, dtype=np.float64)[..., None] * _PE_FREQS  # (..., D, 4)
-    return np.concatenate([np.sin(arg), np.cos(arg)], axis=-1)
-
-
 def imu_rot_world_from_bone(
     rot_world_from_sensor: np.ndarray, rot_bone_from_sensor: np.ndarray
 ) -> np.ndarray:
@@ -174,20 +173,18 @@ def root_rotation_camera(inputs: FrameInputs) -> np.ndarray:
     return np.asarray(inputs.rot_camera_from_world) @ np.asarray(inputs.imu_rot_world_from_bone)[..., 0, :, :]
 
 
-def normalise_root_relative(p_r_m: np.ndarray, conf: np.ndarray) -> np.ndarray:
-    """p_R (..., 17, 3) -> [0, 1] per frame and axis by the min and max over the seen keypoints (paper)."""
-    seen = (conf > 0)[..., None]  # (..., 17, 1)
-    lo = np.min(np.where(seen, p_r_m, np.inf), axis=-2, keepdims=True)  # (..., 1, 3)
-    hi = np.max(np.where(seen, p_r_m, -np.inf), axis=-2, keepdims=True)
-    any_seen = np.any(seen, axis=-2, keepdims=True)
-    lo = np.where(any_seen, lo, 0.0)
-    span = np.where(any_seen, hi - lo, 0.0)
-    wide = span > _MIN_SPAN_M
-    u = np.where(wide, (p_r_m - lo) / np.where(wide, span, 1.0), 0.5)
-    return np.where(seen, u, 0.0)
+def root_measurement(
+    p_c_m: np.ndarray, conf: np.ndarray, rot_camera_from_pelvis: np.ndarray, shape: BodyShape
+) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's root position (..., 3) and its confidence (...,): the root from the lifted hips and the
+    pelvis pod's orientation (edge.body.keypoints.root_from_hips_m), confidence = the mean trunk keypoint
+    confidence; 0 (no measurement: a camera dropout) without both hips. The network's `root_meas` input
+    and the tracker's position measurement (edge.fusion.step)."""
+    root_m, valid = root_from_hips_m(p_c_m, conf, rot_camera_from_pelvis, shape)
+    conf_mean = np.mean(np.asarray(conf, dtype=np.float64)[..., TRUNK], axis=-1)
+    return root_m, np.where(valid, conf_mean, 0.0)
 
 
-_TRUNK = list(COCO_TRUNK9)
 _MEAN_BONES_M = MEAN_BODY.bone_lengths_m
 
 
@@ -197,57 +194,59 @@ def _with_lead(value: np.ndarray, lead: tuple[int, ...], tail: tuple[int, ...]) 
     return arr if arr.shape == lead + tail else np.broadcast_to(arr, lead + tail)
 
 
-def encode_keypoints(p_c_m: np.ndarray, p_r_m: np.ndarray, conf: np.ndarray) -> np.ndarray:
-    """The trunk and kp blocks of x (..., N_KEYPOINT_INPUTS) from one camera frame's p_C (..., 17, 3),
-    p_R (..., 17, 3) and confidences (..., 17): per keypoint [PE (24), 0 if unseen] + [conf]."""
-    p_c, p_r, conf = (
-        np.asarray(p_c_m, np.float64),
-        np.asarray(p_r_m, np.float64),
-        np.asarray(conf, np.float64),
-    )
-    lead = np.broadcast_shapes(p_c.shape[:-2], p_r.shape[:-2], conf.shape[:-1])
-    p_c, p_r = np.broadcast_to(p_c, lead + (N_KP, 3)), np.broadcast_to(p_r, lead + (N_KP, 3))
-    conf = np.broadcast_to(conf, lead + (N_KP,))
-    u_c = (p_c[..., _TRUNK, :] - P_C_LO_M) / (P_C_HI_M - P_C_LO_M)  # (..., 9, 3)
-    u_r = normalise_root_relative(p_r, conf)  # (..., 17, 3)
-    # One sin/cos call for all 26 keypoints; a keypoint with confidence 0 has PE 0.
-    pe = positional_encoding(np.concatenate([u_c, u_r], -2))  # (..., 26, 3, 8)
-    kp_conf = np.concatenate([conf[..., _TRUNK], conf], -1)  # (..., 26)
-    pe = np.where((kp_conf > 0)[..., None, None], pe, 0.0).reshape(lead + (N_TRUNK + N_KP, 3 * PE_VALUES))
-    return np.concatenate([pe, kp_conf[..., None]], -1).reshape(lead + (-1,))  # (..., 26 * 25)
-
-
 def encode(inputs: FrameInputs, use_shape: bool = True) -> np.ndarray:
-    """FrameInputs with leading dims (...) -> x (..., N_INPUT) float32 (blocks in the module docstring)."""
+    """FrameInputs with leading dims (...) -> x (..., N_INPUT) float32 (blocks in the module docstring).
+
+    `use_shape` False: the mean body everywhere (the shape block, the IK's and the root's bone lengths):
+    the no_shape ablation knows nothing of the subject's shape."""
     lead = inputs.leading_shape()
     rot = _with_lead(inputs.imu_rot_world_from_bone, lead, (N_IMU, 3, 3))
     acc = _with_lead(inputs.imu_acc_world_mps2, lead, (N_IMU, 3))
     rot_cw = _with_lead(inputs.rot_camera_from_world, lead, (3, 3))
+    p_c = _with_lead(inputs.p_c_m, lead, (N_KP, 3))
+    p_r = _with_lead(inputs.p_r_m, lead, (N_KP, 3))
+    conf = _with_lead(inputs.conf, lead, (N_KP,))
+    bones = np.asarray(inputs.bone_lengths_m, np.float64)
+    if use_shape and bones.ndim > 1 and not np.all(bones == bones.reshape(-1, N_BONES)[0]):
+        raise FusionError("encode takes one body shape per call (bone_lengths_m varies over the frames)")
+    shape = BodyShape(bones.reshape(-1, N_BONES)[0]) if use_shape else MEAN_BODY
 
-    rot_root = rot[..., 0, :, :]  # (..., 3, 3) world_from_root
+    rot_root = rot[..., PELVIS, :, :]  # (..., 3, 3) world_from_root
     rot_root_t = np.swapaxes(rot_root, -1, -2)
     rel = rot_root_t[..., None, :, :] @ rot[..., 1:, :, :]  # (..., 5, 3, 3)
     imu_rot = matrix_to_6d(rel).reshape(lead + (-1,))  # (..., 30)
-    imu_root_cam = matrix_to_6d(rot_cw @ rot_root)  # (..., 6)
+    imu_up = rot_root_t @ _UP_WORLD  # (..., 3)
     acc_rel = acc - acc[..., :1, :]
     acc_rel[..., 0, :] = acc[..., 0, :]  # (..., 6, 3): the pelvis's own, the others relative to it
-    acc_root = (rot_root_t[..., None, :, :] @ acc_rel[..., None])[..., 0] / ACC_SCALE_MPS2  # about [-1, 1]
-    imu_acc = positional_encoding(0.5 * (acc_root + 1.0)).reshape(lead + (-1,))  # (..., 144)
+    imu_acc = (rot_root_t[..., None, :, :] @ acc_rel[..., None])[..., 0] / ACC_SCALE_MPS2  # about [-1, 1]
 
-    if inputs.keypoint_inputs is not None:
-        keypoints = _with_lead(inputs.keypoint_inputs, lead, (N_KEYPOINT_INPUTS,))
-    else:
-        keypoints = encode_keypoints(
-            _with_lead(inputs.p_c_m, lead, (N_KP, 3)),
-            _with_lead(inputs.p_r_m, lead, (N_KP, 3)),
-            _with_lead(inputs.conf, lead, (N_KP,)),
-        )  # (..., 650)
-    if use_shape:
-        bones = _with_lead(inputs.bone_lengths_m, lead, (N_BONES,))
-        shape = (bones - _MEAN_BONES_M) / SHAPE_SCALE_M  # (..., 23)
-    else:
-        shape = np.zeros(lead + (N_BONES,))
-    x = np.concatenate([imu_rot, imu_root_cam, imu_acc, keypoints, shape], axis=-1, dtype=np.float32)
+    rot_cam_root = rot_cw @ rot_root  # (..., 3, 3)
+    cam_root = matrix_to_6d(rot_cam_root)  # (..., 6)
+    root_m, root_conf = root_measurement(p_c, conf, rot_cam_root, shape)
+    root_u = np.where(root_conf[..., None] > 0, (root_m - T_CENTRE_M) / T_HALF_RANGE_M, 0.0)
+    seen = (conf > 0)[..., None]
+    kp = np.where(seen, p_r @ rot_cam_root, 0.0)  # rows: R_camera_from_root^T p_R
+    rot_cam_bone = rot_cw[..., None, :, :] @ rot  # (..., 6, 3, 3)
+    ik_local, ik_seen = keypoint_ik(p_r, conf, rot_cam_bone, shape)
+    ik = matrix_to_6d(ik_local[..., 1:, :, :]).reshape(lead + (-1,))  # (..., 138)
+    shape_in = (shape.bone_lengths_m - _MEAN_BONES_M) / SHAPE_SCALE_M if use_shape else np.zeros(N_BONES)
+    x = np.concatenate(
+        [
+            imu_rot,
+            imu_up,
+            imu_acc.reshape(lead + (-1,)),
+            cam_root,
+            root_u,
+            root_conf[..., None],
+            kp.reshape(lead + (-1,)),
+            conf,
+            ik,
+            ik_seen[..., 1:],
+            np.broadcast_to(shape_in, lead + (N_BONES,)),
+        ],
+        axis=-1,
+        dtype=np.float32,
+    )
     assert x.shape[-1] == N_INPUT
     return x
 
@@ -315,7 +314,6 @@ def encoding_constants() -> dict[str, object]:
     return {
         "encoding_version": ENCODING_VERSION,
         "acc_scale_mps2": ACC_SCALE_MPS2,
-        "pe_width": PE_WIDTH,
         "p_c_lo_m": P_C_LO_M.tolist(),
         "p_c_hi_m": P_C_HI_M.tolist(),
         "t_centre_m": T_CENTRE_M.tolist(),
@@ -325,6 +323,7 @@ def encoding_constants() -> dict[str, object]:
         "shape_scale_m": SHAPE_SCALE_M.tolist(),
         "imu_site_order": list(IMU_SITE_ORDER),
         "trunk_keypoints": list(COCO_TRUNK9),
+        "ik_pod_chain_min_conf": POD_CHAIN_MIN_CONF,
         "n_input": N_INPUT,
         "n_output": N_OUTPUT,
         "x_slices": {k: [s.start, s.stop] for k, s in X_SLICES.items()},

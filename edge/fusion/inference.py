@@ -1,6 +1,6 @@
 """The per-frame fusion step on onnxruntime: one `step` per camera tick, recurrent state kept here.
 
-The shipped model (models/export.py) is the whole per-frame function of the five networks exported as
+The shipped model (models/export.py) is the whole per-frame function of the fusion network exported as
 one ONNX graph: inputs `x` (1, N_INPUT) and `state_in` (1, N_STATE), outputs `y` (1, N_OUTPUT) and
 `state_out` (1, N_STATE). This module owns the state between calls; the input encoding and the output
 decoding are edge.fusion.encoding's (defined once, shared with training), so a caller does

@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from edge.body.fk import forward_kinematics
-from edge.body.keypoints import root_from_hips_m
 from edge.body.sensor_sites import SENSOR_SITES
 from edge.body.shape import MEAN_BODY, BodyShape
 from edge.body.skeleton import COCO_TRUNK9, FOOT_JOINTS, IMU_SITE_ORDER
+from edge.fusion.encoding import root_measurement
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
 
 CONTACT_THRESHOLD = 0.5  # contact_prob above this is reported as contact
@@ -23,16 +23,10 @@ TRUNK = list(COCO_TRUNK9)
 def position_measurement(
     p_c_m: np.ndarray, conf: np.ndarray, rot_camera_from_pelvis: np.ndarray, shape: BodyShape
 ) -> tuple[np.ndarray, np.ndarray | float]:
-    """The tracker's camera position measurement and its confidence, per frame (...,):
-    the root from the lifted hips and the pelvis pod's orientation (edge.body.keypoints.root_from_hips_m),
-    confidence = the mean trunk keypoint confidence; 0 (no update: a camera dropout) without both hips.
-
-    Why not the network's T: at our training budget (1,733 steps on 2 CPU cores) FusionNet's T is 45 cm off
-    on the validation subjects while this geometry is 15 cm off (models/README.md); the network still
-    carries the pose, the velocity dT and the foot contact, which the tracker fuses."""
-    root_m, valid = root_from_hips_m(p_c_m, conf, rot_camera_from_pelvis, shape)
-    conf_mean = np.mean(np.asarray(conf, dtype=np.float64)[..., TRUNK], axis=-1)
-    conf_mean = np.where(valid, conf_mean, 0.0)
+    """The tracker's camera position measurement and its confidence, per frame (...,): the network's
+    `root_meas` input (edge.fusion.encoding.root_measurement), the root from the lifted hips and the pelvis
+    pod; confidence 0 (no update: a camera dropout) without both hips."""
+    root_m, conf_mean = root_measurement(p_c_m, conf, rot_camera_from_pelvis, shape)
     return root_m, (float(conf_mean) if np.ndim(conf_mean) == 0 else conf_mean)
 
 
@@ -80,6 +74,18 @@ class FusionPipeline:
         self._feet_prev_camera_m: np.ndarray | None = None
         self._lever_before_camera_m: np.ndarray | None = None  # (3,): the last frame's lever
         self._reset_root: tuple[np.ndarray, np.ndarray | None] | None = None  # applied on the next frame
+        self.root_std_m = np.zeros(0)  # the last `run`'s per-frame position std and uncertain flag
+        self.root_uncertain = np.zeros(0, dtype=bool)
+
+    def set_floor(
+        self, rot_camera_from_world: np.ndarray, t_camera_from_world_m: np.ndarray, floor_y_m: float = 0.0
+    ) -> None:
+        """The calibrated floor, world y = floor_y_m (the calibration puts the world's origin on it), for
+        the tracker (RootTracker.set_floor): up_camera = R e_y, and a point on the floor has
+        up_camera . p_camera = floor_y_m + up_camera . t."""
+        up = np.asarray(rot_camera_from_world, dtype=np.float64)[:, 1]
+        t_m = np.asarray(t_camera_from_world_m, dtype=np.float64)
+        self.tracker.set_floor(up, float(floor_y_m + up @ t_m))
 
     def reset(
         self, root_pos_camera_m: np.ndarray | None = None, root_vel_camera_mps: np.ndarray | None = None
@@ -139,15 +145,19 @@ class FusionPipeline:
         # the root's measurements moved to the pod's point
         pod_meas_m, vel_pod_mps = t_meas + lever_m, vel_net + lever_vel_mps
         foot_vel_rel_pod_mps = foot_vel_mps - lever_vel_mps[:, None, :]
+        feet_rel_pod_m = feet_cam_m - lever_m[:, None, :]
         root_cam_m = np.empty((len(foot_vel_mps), 3))
         root_vel_mps = np.empty((len(foot_vel_mps), 3))
+        self.root_std_m = np.empty(len(foot_vel_mps))  # per frame: the tracker's position std (m)
+        self.root_uncertain = np.empty(len(foot_vel_mps), dtype=bool)  # ... beyond its uncertain_std_m
         tracker = self.tracker
         for t in range(len(foot_vel_mps)):
             root_cam_m[t] = tracker.update(
                 acc_pod_cam[t], pod_meas_m[t], vel_pod_mps[t], float(conf_mean[t]), contact[t], dt_s,
-                foot_vel_rel_pod_mps[t],
+                foot_vel_rel_pod_mps[t], feet_rel_pod_m[t],
             )  # fmt: skip
             root_vel_mps[t] = tracker.root_vel_camera_mps
+            self.root_std_m[t], self.root_uncertain[t] = tracker.position_std_m, tracker.root_uncertain
         root_cam_m -= lever_m  # the pod's point back to the root
         root_vel_mps -= lever_vel_mps
         if single:

@@ -29,9 +29,10 @@ class PoseFlags(enum.IntFlag):
 
     NONE = 0
     CAMERA_DROPOUT = 1  # keypoint confidence too low: translation carried on IMU and foot contact
+    ROOT_UNCERTAIN = 2  # the root position's std is past the tracker's uncertain_std_m (a long dropout)
 
 
-KNOWN_FLAGS = PoseFlags.CAMERA_DROPOUT
+KNOWN_FLAGS = PoseFlags.CAMERA_DROPOUT | PoseFlags.ROOT_UNCERTAIN
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ confidences are zeroed: a partial camera dropout for the model and the tracker.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,9 +26,6 @@ class LiftedKeypoints:
     p_c_m: np.ndarray  # (17, 3) left camera frame, 0 where conf is 0
     p_r_m: np.ndarray  # (17, 3) camera axes, origin at the hip centre, 0 where conf is 0
     conf: np.ndarray  # (17,) c_C in [0, 1]
-    # The fusion network's inputs from these keypoints (edge.fusion.encoding.encode_keypoints), when already
-    # computed: the live KeypointMailbox encodes each frame on the camera's thread, off the tick's path.
-    network_inputs: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def seen(self) -> bool:
