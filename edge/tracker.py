@@ -26,7 +26,8 @@ in this order:
    the filter carries the root on the IMU (steps 1-3).
 
 5. Physics, after the updates: the frame's whole correction (everything the updates moved the position
-   beyond the prediction) is at most `max_correction_mps * dt_s`; the speed at most `max_speed_mps` (and an
+   beyond the prediction) is at most `max_correction_mps * dt_s` (`return_max_correction_mps` while the
+   camera returns after a dropout); the speed at most `max_speed_mps` (and an
    input acceleration beyond `max_acc_mps2` is clipped); with a floor (`set_floor`) and the feet's
    positions given, the planted foot is pulled to the floor's height (`floor_gain_per_s`) and no foot
    goes below it. So bad IMU input or a long dropout never ends in a free fall, and a camera that returns
@@ -38,6 +39,13 @@ covariance is always kron(P_axis, I3): the three axes share one 3 x 3 covariance
 the filter is three 3-state filters with one covariance, in plain floats. The same numbers as filterpy's
 9-state filter (tests/test_tracker.py runs filterpy beside it, so filterpy is a test dependency only).
 
+6. The output: with a planted foot (the same foot as the frame before) and the feet's positions given,
+   the root is hung from that foot, which stays where it was planted and moves at most
+   `contact_slide_mps * dt_s` a frame toward where the filter's position puts it (a foot lock), so the
+   frame-to-frame noise of the pose and the camera does not make the feet slide. The filter itself is
+   not changed (`filter_pos_camera_m`): it keeps the camera's full weight, and the output returns to it as
+   soon as the foot lifts.
+
 After a long dropout the position's std (`position_std_m`) has grown; past `uncertain_std_m` the state
 says so (`root_uncertain`, sent as PoseFlags.ROOT_UNCERTAIN).
 
@@ -45,10 +53,11 @@ Return from dropout without a jump, in two layers:
 - the variance of T is inflated by `return_gain` on the first frame the camera is back after a dropout of
   at least `return_after_dropout_s`, and the inflation decays geometrically to 1 over `return_ramp_s`
   (0.5 s): the filter's P, large after the dropout, would otherwise take the whole innovation at once;
-- a hard limit (step 5): the position correction of one frame's updates is at most
-  `max_correction_mps * dt_s` (the whole state correction is scaled down with it), so the root never moves
-  by more than that in one frame on top of its predicted motion. While it binds, T updates the position
-  alone: a velocity learnt from the catch-up would carry the root past the truth.
+- a hard limit (step 5): from the return until the first frame whose whole correction fits under
+  `return_max_correction_mps * dt_s`, the correction is scaled down to that, so the root never moves by
+  more than that in one frame on top of its predicted motion; T then updates the position alone (a velocity
+  learnt from the catch-up would carry the root past the truth). Otherwise the limit is
+  `max_correction_mps`.
 """
 
 from __future__ import annotations
@@ -192,17 +201,24 @@ class TrackerSettings:
     return_after_dropout_s: float = 0.1  # a dropout at least this long ramps the camera back in
     return_ramp_s: float = 0.5  # the variance inflation of T decays to 1 over this time
     return_gain: float = 100.0  # variance inflation of T on the first frame the camera is back
-    # A frame's updates (dT, contact, T) move the position by at most this x dt_s beyond the prediction:
-    # 1.5 m/s is 2.5 cm a frame at 60 Hz, so a camera that comes back after a long dropout pulls the root
-    # back over some frames, never in a jump (10.0 before: 1.22 m in 9 frames after a 12 s dropout).
-    max_correction_mps: float = 1.5
+    # A frame's updates (dT, contact, T) move the position by at most this x dt_s beyond the prediction.
+    max_correction_mps: float = 10.0
+    # ... and by at most this while the camera returns after a dropout, until the first frame whose
+    # correction fits under it: 1.5 m/s is 2.5 cm a frame at 60 Hz, so the root walks back over some
+    # frames, never jumps (the plain limit let it move 1.22 m in 9 frames after a 12 s dropout).
+    return_max_correction_mps: float = 1.5
     # Physics: the body's point moves slower than this, and an acceleration input beyond this is a bad
     # IMU sample (clipped to it), so bad input cannot throw the root into a free fall at 27 m/s.
     max_speed_mps: float = 6.0
     max_acc_mps2: float = 40.0
     # The floor (set_floor): a planted foot's height is pulled to the floor at this rate (1/s; the part of
     # the gap closed per second), and no foot goes below it. 0: no pull, the hard limit only.
-    floor_gain_per_s: float = 10.0
+    floor_gain_per_s: float = 0.0  # 0: a subject may stand on a box or a stair (CMU subject 01 does)
+    # The planted foot stays put: while a foot is planted (the same foot as the frame before), it moves at
+    # most this fast in the camera frame, and the root follows the pose from it (a foot lock). So the feet do
+    # not slide with the frame-to-frame noise of the pose and the camera; the filter's pull is felt at this
+    # rate. 0: no lock.
+    contact_slide_mps: float = 0.06
     # Past this position std (per axis, m) the root is uncertain (`root_uncertain`; PoseFlags.ROOT_UNCERTAIN):
     # a long dropout's state, honest about itself.
     uncertain_std_m: float = 0.2
@@ -221,6 +237,7 @@ class TrackerSettings:
             "vel_noise_mps",
             "contact_vel_noise_mps",
             "max_correction_mps",
+            "return_max_correction_mps",
             "max_speed_mps",
             "max_acc_mps2",
             "uncertain_std_m",
@@ -293,13 +310,22 @@ class RootTracker:
         if root_vel_camera_mps is not None:
             vel = _vec3("root_vel_camera_mps", root_vel_camera_mps)
         self._x: State = (pos, vel, zero)
+        self._out: Vec3 = pos  # the output position (the foot lock's)
         self._dropout_s = 0.0  # how long the camera has been out (0 while it sees the subject)
         self._since_return_s = math.inf  # time since the camera came back after a dropout
+        self._returning = False  # the camera is back after a dropout and the root not yet caught up
+        self._anchor: tuple[int, Vec3] | None = None  # (foot, its position, camera frame) while planted
         self.last_pos_correction_m = 0.0  # |position change| applied by the last frame's updates (diagnostic)
 
     @property
     def root_pos_camera_m(self) -> np.ndarray:
-        """(3,) the filtered root position, camera frame."""
+        """(3,) the tracked position, camera frame: the filter's, or with a planted foot the foot lock's
+        (what `update` returned)."""
+        return np.array(self._out)
+
+    @property
+    def filter_pos_camera_m(self) -> np.ndarray:
+        """(3,) the filter's own position estimate, camera frame (before the foot lock)."""
         return np.array(self._x[POS])
 
     @property
@@ -333,6 +359,36 @@ class RootTracker:
         return self._dropout_s > 0
 
     # --- one frame ------------------------------------------------------------------------------------
+
+    def _foot_lock(
+        self, pos_filter: Vec3, feet_rel_m: np.ndarray, contact_l: float, contact_r: float, slide_m: float
+    ) -> Vec3:
+        """The output position: the planted foot held where it was planted (moving at most slide_m this
+        frame, toward where the filter's position puts it), the root hung from it; the filter itself is
+        not changed, so it keeps the camera's full weight. The anchor follows the foot to the next frame."""
+        s = self.settings
+        feet = np.asarray(feet_rel_m, dtype=np.float64).reshape(2, 3)
+        planted: int | None = None
+        if max(contact_l, contact_r) > s.contact_threshold and np.all(np.isfinite(feet)):
+            planted = 0 if contact_l >= contact_r else 1
+            # hysteresis: keep the anchored foot while it is still planted
+            if self._anchor is not None and (contact_l, contact_r)[self._anchor[0]] > s.contact_threshold:
+                planted = self._anchor[0]
+        if planted is None:
+            self._anchor = None
+            return pos_filter
+        pos = pos_filter
+        foot = [p + f for p, f in zip(pos, feet[planted].tolist(), strict=True)]
+        if self._anchor is not None and self._anchor[0] == planted:
+            anchor = self._anchor[1]
+            step = [f - a for f, a in zip(foot, anchor, strict=True)]
+            norm = math.hypot(*step)
+            if norm > slide_m:
+                step = [d * slide_m / norm for d in step]
+            foot = [a + d for a, d in zip(anchor, step, strict=True)]
+            pos = tuple(f - r for f, r in zip(foot, feet[planted].tolist(), strict=True))  # type: ignore[assignment]
+        self._anchor = (planted, tuple(foot))  # type: ignore[assignment]
+        return pos
 
     def update(
         self,
@@ -397,31 +453,41 @@ class RootTracker:
                 x, cov = kf_update(x, cov, z_vel, s.contact_vel_noise_mps**2, VEL)
 
         # 4. the camera's position, unless the camera is out
+        limit_m = (s.return_max_correction_mps if self._returning else s.max_correction_mps) * dt_s
         if camera_sees:
             if self._dropout_s >= s.return_after_dropout_s:
                 self._since_return_s = 0.0
+                self._returning = True
+                limit_m = s.return_max_correction_mps * dt_s
             self._dropout_s = 0.0
             inflation = 1.0
             if self._since_return_s < s.return_ramp_s:
                 inflation = s.return_gain ** (1.0 - self._since_return_s / s.return_ramp_s)
             var_m2 = (s.pos_noise_m / max(conf_mean, 1e-3)) ** 2 * inflation
             x_full, cov_full = kf_update(x, cov, t_net, var_m2, POS)
-            if math.dist(x_full[POS], predicted[POS]) <= s.max_correction_mps * dt_s:
+            if math.dist(x_full[POS], predicted[POS]) <= limit_m:
                 x, cov = x_full, cov_full
-            else:  # catching up (after a dropout): on the position alone, or the velocity learns the catch-up
+                self._returning = False  # caught up
+            elif self._returning:  # catching up: on the position alone, or v learns the catch-up
                 x, cov = kf_update(x, cov, t_net, var_m2, POS, observed_only=True)
+            else:
+                x, cov = x_full, cov_full
             self._since_return_s += dt_s
         else:
             self._dropout_s += dt_s
 
         # 5. physics: the frame's correction bounded, the speed bounded, the feet on or above the floor
-        x = _limit_correction(predicted, x, s.max_correction_mps * dt_s)
+        x = _limit_correction(predicted, x, limit_m)
         self.last_pos_correction_m = math.dist(x[POS], predicted[POS])
         if feet_rel_camera_m is not None and self._floor is not None:
             planted = None
             if max(contact_l, contact_r) > s.contact_threshold:
                 planted = 0 if contact_l >= contact_r else 1
             x = _on_floor(x, self._floor, feet_rel_camera_m, planted, min(1.0, s.floor_gain_per_s * dt_s))
+        out = x[POS]
+        if feet_rel_camera_m is not None and s.contact_slide_mps > 0:
+            out = self._foot_lock(x[POS], feet_rel_camera_m, contact_l, contact_r, s.contact_slide_mps * dt_s)
         x = _limit_speed(x, s.max_speed_mps)
         self._x, self._cov = x, cov
-        return np.array(x[POS])
+        self._out = out
+        return np.array(out)

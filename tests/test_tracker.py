@@ -233,7 +233,7 @@ def test_the_tracker_is_filterpys_filter() -> None:
     from filterpy.kalman import KalmanFilter
 
     scene = _dropout_scene(5)
-    settings = TrackerSettings(max_correction_mps=1.0)
+    settings = TrackerSettings(max_correction_mps=3.0, return_max_correction_mps=1.0)
     tracker = RootTracker(settings)
     tracker.reset(scene["pos"][0], scene["vel"][0])
     reference = KalmanFilter(dim_x=9, dim_z=3)
@@ -251,7 +251,7 @@ def test_the_tracker_is_filterpys_filter() -> None:
     q_mat[6:, 6:] += eye3 * settings.acc_bias_walk_mps2_per_sqrt_s**2 * DT_S
     contact = np.zeros((len(scene["acc"]), 2))
     contact[::3, 0] = 0.9  # a planted foot every third frame, with the dT form of the pseudo-measurement
-    since_return_s, dropout_s = np.inf, 0.0
+    since_return_s, dropout_s, returning = np.inf, 0.0, False
     for i in range(len(scene["acc"])):
         tracker.update(scene["acc"][i], scene["t_net"][i], scene["dt_net"][i], float(scene["conf"][i]),
                        contact[i], DT_S)  # fmt: skip
@@ -261,9 +261,11 @@ def test_the_tracker_is_filterpys_filter() -> None:
         if contact[i, 0] > settings.contact_threshold:
             reference.update(scene["dt_net"][i][:, None], R=eye3 * settings.contact_vel_noise_mps**2, H=h_vel)
         conf = float(scene["conf"][i])
+        limit_m = (settings.return_max_correction_mps if returning else settings.max_correction_mps) * DT_S
         if conf >= settings.dropout_conf:
             if dropout_s >= settings.return_after_dropout_s:
-                since_return_s = 0.0
+                since_return_s, returning = 0.0, True
+                limit_m = settings.return_max_correction_mps * DT_S
             dropout_s = 0.0
             inflation = (
                 settings.return_gain ** (1 - since_return_s / settings.return_ramp_s)
@@ -273,7 +275,9 @@ def test_the_tracker_is_filterpys_filter() -> None:
             r_mat = eye3 * (settings.pos_noise_m / conf) ** 2 * inflation
             x_pre, p_pre = reference.x.copy(), reference.P.copy()
             reference.update(scene["t_net"][i][:, None], R=r_mat, H=h_pos)
-            if np.linalg.norm(reference.x[:3, 0] - predicted[:3, 0]) > settings.max_correction_mps * DT_S:
+            if np.linalg.norm(reference.x[:3, 0] - predicted[:3, 0]) <= limit_m:
+                returning = False
+            elif returning:
                 # catching up: the gain on the position rows only, P by the Joseph form (exact for any gain)
                 gain = p_pre @ h_pos.T @ np.linalg.inv(h_pos @ p_pre @ h_pos.T + r_mat)
                 gain[3:] = 0.0
@@ -284,7 +288,6 @@ def test_the_tracker_is_filterpys_filter() -> None:
         else:
             dropout_s += DT_S
         step_m = np.linalg.norm(reference.x[:3, 0] - predicted[:3, 0])
-        limit_m = settings.max_correction_mps * DT_S
         if step_m > limit_m:
             reference.x = predicted + (reference.x - predicted) * (limit_m / step_m)
         np.testing.assert_allclose(tracker.root_pos_camera_m, reference.x[:3, 0], rtol=1e-9, atol=1e-9)
@@ -300,9 +303,9 @@ FEET_REL_M = np.array([[0.1, 0.9, 0.0], [-0.1, 0.9, 0.0]])  # 0.9 m below the tr
 
 
 def test_bad_imu_input_in_a_long_dropout_is_no_free_fall() -> None:
-    """The issue's case: the camera gone and the IMU reporting a steady 9.81 m/s^2 downward (a lost gravity
-    compensation). Without physics the root fell 20 m; with it, it stays on the floor and under the speed
-    limit, and the state says it is uncertain."""
+    """The issue's case: the camera gone, the IMU reporting a steady 9.81 m/s^2 downward (a lost gravity
+    compensation) and the network's dT fooled too. Without the floor the root falls (at the speed limit);
+    with it, it stays on the floor and under the speed limit, and the state says it is uncertain."""
     settings = TrackerSettings()
     tracker = RootTracker(settings)
     tracker.set_floor(UP_CAMERA, FLOOR_M)
@@ -310,9 +313,10 @@ def test_bad_imu_input_in_a_long_dropout_is_no_free_fall() -> None:
     tracker.reset(start, np.zeros(3))
     n = int(12 * FPS)
     acc_down = -9.81 * UP_CAMERA
+    dt_down = -3.0 * UP_CAMERA  # a network fooled by the same input
     heights, speeds, uncertain = np.empty(n), np.empty(n), np.empty(n, dtype=bool)
     for i in range(n):
-        pos = tracker.update(acc_down, np.zeros(3), np.zeros(3), 0.0, np.zeros(2), DT_S, None, FEET_REL_M)
+        pos = tracker.update(acc_down, np.zeros(3), dt_down, 0.0, np.zeros(2), DT_S, None, FEET_REL_M)
         heights[i] = min(UP_CAMERA @ (pos + f) - FLOOR_M for f in FEET_REL_M)
         speeds[i] = np.linalg.norm(tracker.root_vel_camera_mps)
         uncertain[i] = tracker.root_uncertain
@@ -323,13 +327,13 @@ def test_bad_imu_input_in_a_long_dropout_is_no_free_fall() -> None:
     free = RootTracker(settings)
     free.reset(start, np.zeros(3))
     for _ in range(n):
-        pos = free.update(acc_down, np.zeros(3), np.zeros(3), 0.0, np.zeros(2), DT_S)
+        pos = free.update(acc_down, np.zeros(3), dt_down, 0.0, np.zeros(2), DT_S)
     assert UP_CAMERA @ pos < -10.0
 
 
 def test_a_planted_foot_holds_the_height_through_a_dropout() -> None:
-    """A network dT biased upward in a 5 s dropout: the planted foot pulled to the floor keeps the root's
-    height within a few cm, where the filter alone drifts by tens of cm."""
+    """A network dT biased upward in a 5 s dropout: the planted foot pulled to the floor (floor_gain_per_s)
+    keeps the root's height within a few cm, where the filter alone drifts by tens of cm."""
     n = int(5 * FPS)
     acc = np.zeros((n, 3))
     dt_net = 0.15 * UP_CAMERA  # m/s, the network's error
@@ -337,7 +341,14 @@ def test_a_planted_foot_holds_the_height_through_a_dropout() -> None:
     start = np.array([0.0, 0.1, 3.0])
 
     def final_height_error_m(with_floor: bool) -> float:
-        tracker = RootTracker(TrackerSettings(acc_bias_std_mps2=0.0, acc_bias_walk_mps2_per_sqrt_s=0.0))
+        tracker = RootTracker(
+            TrackerSettings(
+                acc_bias_std_mps2=0.0,
+                acc_bias_walk_mps2_per_sqrt_s=0.0,
+                floor_gain_per_s=10.0,  # off by default: a subject may stand on a box
+                contact_slide_mps=0.0,  # the filter alone
+            )
+        )
         if with_floor:
             tracker.set_floor(UP_CAMERA, FLOOR_M)
         tracker.reset(start, np.zeros(3))
@@ -365,8 +376,8 @@ def test_a_long_dropouts_error_is_corrected_a_bounded_step_at_a_time() -> None:
         pos = tracker.update(np.zeros(3), true_pos, np.zeros(3), 0.9, np.zeros(2), DT_S)
         steps.append(np.linalg.norm(pos - pos_before))
         pos_before = pos
-    assert max(steps) <= settings.max_correction_mps * DT_S + 1e-9
-    assert max(steps) > 0.5 * settings.max_correction_mps * DT_S  # it does correct
+    assert max(steps) <= settings.return_max_correction_mps * DT_S + 1e-9
+    assert max(steps) > 0.5 * settings.return_max_correction_mps * DT_S  # it does correct
     assert np.linalg.norm(pos - true_pos) < 0.05
     assert not tracker.root_uncertain
 
@@ -382,3 +393,32 @@ def test_floor_and_physics_settings_are_checked() -> None:
     assert tracker._floor is not None
     tracker.set_floor(None)
     assert tracker._floor is None
+
+
+def test_the_planted_foot_is_locked_in_the_output_not_in_the_filter() -> None:
+    """Standing still on the left foot while the pose's foot (relative to the root) jitters by 2 cm a frame:
+    the output's planted foot moves at most contact_slide_mps * dt a frame, while the filter itself runs as
+    it would without the lock (it keeps the camera's full weight); lifting the foot releases the lock."""
+    rng = np.random.default_rng(11)
+    n = 120
+    settings = TrackerSettings()
+    locked, free = RootTracker(settings), RootTracker(TrackerSettings(contact_slide_mps=0.0))
+    root = np.array([0.0, 0.1, 3.0])
+    feet = FEET_REL_M + rng.normal(0.0, 0.02, (n, 2, 3))  # the network's jittery pose
+    contact = np.tile([0.9, 0.1], (n, 1))
+    contact[100:] = [0.1, 0.1]  # the foot lifted for the last frames
+    foot_out = np.empty((n, 3))
+    for tracker in (locked, free):
+        tracker.reset(root, np.zeros(3))
+    for i in range(n):
+        t_meas = root + rng.normal(0.0, 0.01, 3)
+        args = (np.zeros(3), t_meas, np.zeros(3), 0.9, contact[i], DT_S, None, feet[i])
+        out = locked.update(*args)
+        free.update(*args)
+        foot_out[i] = out + feet[i, 0]
+        np.testing.assert_allclose(locked.filter_pos_camera_m, free.filter_pos_camera_m, atol=1e-12)
+    slide_m = np.linalg.norm(np.diff(foot_out[:100], axis=0), axis=1)
+    assert slide_m.max() <= settings.contact_slide_mps * DT_S + 1e-12
+    free_slide_m = np.linalg.norm(np.diff(free.root_pos_camera_m + feet[-2:, 0], axis=0), axis=1)
+    assert free_slide_m.max() > 5 * settings.contact_slide_mps * DT_S  # the jitter a lock takes out
+    np.testing.assert_allclose(locked.root_pos_camera_m, locked.filter_pos_camera_m)  # released
