@@ -189,13 +189,19 @@ class TrackerSettings:
     # The acceleration terms (models/README.md, "The 2 s camera dropout": TE with the camera / during a 2 s
     # dropout on the validation subjects): 1.0 m/s^2 while the pod's acceleration was taken as the root's
     # (6.04 / 21.6 cm); 0.1 on the pod's point (4.45 / 17.8 cm); 0.05 with the bias state (3.62 / 11.4 cm).
+    # With the network of encoding v2, whose contact output works (F1 about 0.85), the contact terms were
+    # tuned on the TRAINING subjects 01, 16, 60 (stereo / dropout, 10 s a file, TE cm and FS mm): contact
+    # std 1.0 -> 0.15 m/s took the dropout TE from 35.7 to 10.5 cm; the foot lock (contact_slide_mps)
+    # 0 / 0.06 / 0.2 m/s gave stereo TE 5.9 / 8.0 / 7.0 cm against FS 20.9 / 8.6 / 9.7 mm (15 s a file);
+    # with the contact std 0.15, 0.2 gave TE 6.6 / 9.7 cm, FS 9.7 / 9.5 mm. Trusting the camera less
+    # (pos_noise_m 0.02) cost TE (9.0 cm) for no FS.
     acc_noise_mps2: float = 0.05  # process noise: white acceleration std not explained by the pelvis IMU
     # The acceleration's bias (the tilt error's gravity): its prior std and its random walk. 0 and 0: none.
     acc_bias_std_mps2: float = 0.1
     acc_bias_walk_mps2_per_sqrt_s: float = 0.001
     pos_noise_m: float = 0.01  # std of the camera position measurement at keypoint confidence 1
     vel_noise_mps: float = 0.5  # std of the network's dT
-    contact_vel_noise_mps: float = 1.0  # std of the foot-contact velocity pseudo-measurement
+    contact_vel_noise_mps: float = 0.15  # std of the foot-contact velocity pseudo-measurement
     contact_threshold: float = 0.5  # max(contact_prob) above this: a foot is planted
     dropout_conf: float = 0.05  # mean trunk confidence below this: no position update (dropout)
     return_after_dropout_s: float = 0.1  # a dropout at least this long ramps the camera back in
@@ -218,7 +224,7 @@ class TrackerSettings:
     # most this fast in the camera frame, and the root follows the pose from it (a foot lock). So the feet do
     # not slide with the frame-to-frame noise of the pose and the camera; the filter's pull is felt at this
     # rate. 0: no lock.
-    contact_slide_mps: float = 0.06
+    contact_slide_mps: float = 0.2
     # Past this position std (per axis, m) the root is uncertain (`root_uncertain`; PoseFlags.ROOT_UNCERTAIN):
     # a long dropout's state, honest about itself.
     uncertain_std_m: float = 0.2

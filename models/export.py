@@ -387,10 +387,15 @@ def _training_data_from(ckpt: dict, ckpt_path: Path, data_dir: Path | None) -> d
     return found
 
 
-def _training_state(ckpt: dict) -> dict[str, Any]:
-    """What train.py recorded about the run (step, time, validation metrics, its TrainConfig)."""
-    keys = ("step", "elapsed_s", "val", "train_config")
-    return {k: _jsonable(ckpt[k]) for k in keys if k in ckpt}
+def _training_state(ckpt: dict, ckpt_path: Path) -> dict[str, Any]:
+    """What train.py recorded about the run (step, time, validation metrics, its TrainConfig, where it
+    started from), plus its validation curve (OUT/curve.jsonl beside the checkpoint, when there)."""
+    keys = ("step", "elapsed_s", "val", "train_config", "init_from")
+    state = {k: _jsonable(ckpt[k]) for k in keys if k in ckpt}
+    curve_path = Path(ckpt_path).with_name("curve.jsonl")
+    if curve_path.is_file():
+        state["curve"] = [json.loads(line) for line in curve_path.read_text().splitlines() if line.strip()]
+    return state
 
 
 def export_model(ckpt_path: Path, out_dir: Path, name: str, data_dir: Path | None = None) -> dict[str, Any]:
@@ -408,7 +413,7 @@ def export_model(ckpt_path: Path, out_dir: Path, name: str, data_dir: Path | Non
     write_weights_only(load_model(ckpt_path), paths["pt"])
     model = build_onnx(paths["pt"], out_dir, name)
     meta = model_metadata(model, name, paths, training_data)
-    meta["training"] = _training_state(ckpt)
+    meta["training"] = _training_state(ckpt, ckpt_path)
     if previous and previous.get("files") == meta["files"]:
         meta["evaluation"] = previous.get("evaluation")
     _write_json(paths["json"], meta)

@@ -34,8 +34,9 @@ NETWORK_NAMES = ("fusion",)  # the recurrent networks, in state order
 
 @dataclass
 class ModelConfig:
-    n_embd: int = 384  # MLP width in front of the LSTM
-    n_hidden: int = 192  # LSTM hidden size
+    n_embd: int = 256  # MLP width in front of the LSTM
+    n_hidden: int = 128  # LSTM hidden size
+    dropout: float = 0.2  # on the MLP's features while training (40 minutes of mocap are memorised fast)
     use_shape: bool = True  # False: the no_shape ablation (mean body in the inputs; true body in the loss)
     n_input: int = N_INPUT
     n_output: int = N_OUTPUT
@@ -43,6 +44,7 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         assert self.n_embd > 0 and self.n_hidden > 0, (self.n_embd, self.n_hidden)
+        assert 0.0 <= self.dropout < 1.0, self.dropout
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
@@ -93,7 +95,12 @@ class SiposeNet(nn.Module):
         assert config.encoding_version == ENCODING_VERSION, (config.encoding_version, ENCODING_VERSION)
         self.config = config
         self.mlp = nn.Sequential(
-            nn.Linear(N_INPUT, config.n_embd), nn.ReLU(), nn.Linear(config.n_embd, config.n_embd), nn.ReLU()
+            nn.Linear(N_INPUT, config.n_embd),
+            nn.ReLU(),
+            nn.Dropout(config.dropout),
+            nn.Linear(config.n_embd, config.n_embd),
+            nn.ReLU(),
+            nn.Dropout(config.dropout),
         )
         self.lstm = nn.LSTM(config.n_embd, config.n_hidden, batch_first=True)
         self.head = nn.Linear(config.n_hidden + config.n_embd, N_OUTPUT)

@@ -12,10 +12,16 @@ and `dropout` conditions, logged as loss, JPE (mm, root-relative over 24 joints,
 edge.eval.metrics' JPE) and TE (cm, root position in the camera frame). The window's first frames start the
 LSTMs from zero, as a live session does.
 
-Checkpoint `OUT/ckpt.pt`: model weights + ModelConfig, optimizer, step, elapsed time, the TrainConfig, the
+Checkpoints: `OUT/best.pt`, the one of the best validation JPE so far (stereo + dropout; what to export:
+with 40 minutes of mocap the network memorises the training motions, so later is not better), and
+`OUT/ckpt.pt`, the latest: model weights + ModelConfig, optimizer, step, elapsed time, the TrainConfig, the
 encoding constants (edge.fusion.encoding.encoding_constants) and the data set hash (`dataset_hash`).
-Saved every `ckpt_interval` steps and at the end; `--resume` continues from it. Deterministic for a seed:
-step k's batch comes from np.random.default_rng([seed, k]).
+Saved every `ckpt_interval` steps and at the end; `--resume` continues from it (optimizer and step
+included); `--init models/artifacts/NAME.pt` starts from the committed weights with a fresh optimizer (give
+it a lower `--lr`: the schedule starts again). Deterministic for a seed: step k's batch comes from
+np.random.default_rng([seed, k]). Each validation appends a line to `OUT/curve.jsonl` (step, elapsed_s,
+this run's steps_per_s, the validation metrics): the validation curve, which the export copies into
+NAME.json.
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ from models.model import y_rot_local as _y_rot_local
 UNSEEN = "unseen"  # the encoded inputs of a sequence with the camera absent (Sequence.x)
 INDEX_NAME = "index.json"
 CKPT_NAME = "ckpt.pt"
+BEST_NAME = "best.pt"  # the checkpoint of the best validation JPE so far (stereo + dropout): what to export
 # Held-out validation subjects (CMU numbers), one per kind of source, none ever trained on: 02 (cgspeed
 # MotionBuilder, own bone lengths), 39 (CMU ASF/AMC, own bone lengths), 94 (cgspeed Daz, Indian dance):
 # about 13 % of the frames of the shared mocap. The evaluation set proper lives elsewhere (other subjects).
@@ -69,9 +76,11 @@ class TrainConfig:
     data: str = ".cache/dataset"  # folder of `sipose dataset build` (npz files + index.json)
     out: str = "out/fusion"  # ckpt.pt goes here
     resume: bool = False  # continue from OUT/ckpt.pt
+    init: str = ""  # start from these weights (a shipped NAME.pt or a ckpt.pt) with a fresh optimizer
     # model (ModelConfig)
-    n_embd: int = 384
-    n_hidden: int = 192
+    n_embd: int = 256
+    n_hidden: int = 128
+    dropout: float = 0.2
     use_shape: int = 1  # 0: the no_shape ablation (mean body in, true body in the FK loss)
     # data
     window_frames: int = 180  # 3 s at 60 Hz
@@ -90,6 +99,7 @@ class TrainConfig:
     imu_only_prob: float = 0.05  # a window without any keypoints
     # optimisation
     lr: float = 1e-3  # peak; linear warm-up, then cosine to lr / 10 over the step or time budget
+    weight_decay: float = 0.01  # AdamW's: with dropout, against memorising the training motions
     warmup_steps: int = 50
     grad_clip: float = 1.0
     max_steps: int = 100_000
@@ -98,7 +108,7 @@ class TrainConfig:
     log_interval: int = 10
     eval_interval: int = 100
     ckpt_interval: int = 100
-    val_windows: int = 32  # per validation condition
+    val_windows: int = 64  # per validation condition
     seed: int = 1337
     threads: int = 2  # torch.set_num_threads
     device: str = "auto"  # auto: cuda when present, else cpu
@@ -327,6 +337,12 @@ def lr_at(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
 CURVE_NAME = "curve.jsonl"
 
 
+def _val_score(metrics: dict[str, float]) -> float:
+    """What `best.pt` minimises: the sum of the validation conditions' JPE (mm); inf without them."""
+    values = [v for k, v in metrics.items() if k.endswith("_jpe_mm")]
+    return float(sum(values)) if values else math.inf
+
+
 def _log_curve(out_dir: Path, state: dict, steps_run: int, run_s: float) -> None:
     """One line of OUT/curve.jsonl per validation: step, elapsed, this run's steps per second, the metrics."""
     line = {
@@ -369,9 +385,13 @@ def train(cfg: TrainConfig) -> dict:
         raise TrainError("the data set mixes frame rates; rebuild it")
     val_batches = {k: to_device(v, device) for k, v in validation_batches(val_seqs, cfg).items()}
 
-    model = SiposeNet(ModelConfig(n_embd=cfg.n_embd, n_hidden=cfg.n_hidden, use_shape=use_shape)).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
+    model_config = ModelConfig(
+        n_embd=cfg.n_embd, n_hidden=cfg.n_hidden, dropout=cfg.dropout, use_shape=use_shape
+    )
+    model = SiposeNet(model_config).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, elapsed_before_s = 0, 0.0
+    ckpt_init_from = ""
     if cfg.resume:
         if not ckpt_path.is_file():
             raise TrainError(f"--resume: {ckpt_path} does not exist")
@@ -380,7 +400,13 @@ def train(cfg: TrainConfig) -> dict:
             raise TrainError(f"--resume: {ckpt_path} has model config {ckpt['config']}, not {model.config}")
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
+        ckpt_init_from = str(ckpt.get("init_from", ""))
         step, elapsed_before_s = int(ckpt["step"]), float(ckpt["elapsed_s"])
+    elif cfg.init:
+        init = torch.load(cfg.init, map_location=device, weights_only=True)
+        if ModelConfig.from_dict(init["config"]) != model.config:
+            raise TrainError(f"--init: {cfg.init} has model config {init['config']}, not {model.config}")
+        model.load_state_dict(init["model"])
     print(
         f"{model.n_params() / 1e6:.2f} M parameters; {len(train_seqs)} train files "
         f"({sum(s.n_frames for s in train_seqs)} frames), {len(val_seqs)} val files; device {device}"
@@ -394,10 +420,16 @@ def train(cfg: TrainConfig) -> dict:
             "encoding": encoding_constants(),
             "data_hash": data_hash,
             "val": metrics,
+            "init_from": cfg.init or (ckpt_init_from if cfg.resume else ""),
         }
 
     start_s = time.monotonic()
     step_before = step
+    best_score = (
+        _val_score(torch.load(out_dir / BEST_NAME, weights_only=True)["val"])
+        if (cfg.resume and (out_dir / BEST_NAME).is_file())
+        else math.inf
+    )
     metrics: dict[str, float] = {}
     bar = tqdm(total=cfg.max_steps, initial=step, disable=not cfg.progress, desc="train")
     model.train()
@@ -428,6 +460,10 @@ def train(cfg: TrainConfig) -> dict:
             metrics = evaluate(model, val_batches, fps)
             tqdm.write(f"step {step} val " + " ".join(f"{k} {v:.2f}" for k, v in metrics.items()))
             _log_curve(out_dir, state(metrics), step - step_before, time.monotonic() - start_s)
+            score = _val_score(metrics)
+            if score < best_score:  # the network memorises the training motions: keep the best it was
+                best_score = score
+                save_checkpoint(out_dir / BEST_NAME, model, opt, state(metrics))
         if step % cfg.ckpt_interval == 0:
             save_checkpoint(ckpt_path, model, opt, state(metrics))
     bar.close()

@@ -23,9 +23,9 @@ from models.model import ModelConfig, SiposeNet  # noqa: E402
 
 PARITY_FRAMES = 600  # 10 s at 60 Hz, fed one frame at a time
 PARITY_ATOL = 1e-4  # torch vs fp32 ONNX, max abs over the sequence (measured: ~1e-7)
-INT8_REL_TOL = 0.03  # int8 vs fp32 of the SHIPPED models on real encoded inputs (measured 1.0-1.5 %)
-# A random untrained model: FusionNet's root is a residual on TransNet's, so quantisation errors of two nets
-# add up in it; measured 7 %. Only checked to be a quantised, different, still close model.
+INT8_REL_TOL = 0.03  # int8 vs fp32 of the SHIPPED models on real encoded inputs
+INT8_JPE_TOL_MM = 1.0  # ... and their JPE against the truth, on the same inputs (the target)
+# A random untrained model: only checked to be a quantised, different, still close model.
 RANDOM_INT8_REL_TOL = 0.15
 NAME = "tiny"
 
@@ -127,8 +127,8 @@ def test_int8_is_quantised_and_within_tolerance_of_fp32(tmp_path):
     export.export_fp32(model, fp32, encoding.N_INPUT)
     export.quantize_int8(fp32, int8)
     ops = export.op_types(int8)
-    assert ops.get("DynamicQuantizeLSTM") == 5  # one LSTM per network, all five quantised
-    assert "LSTM" not in ops and "Gemm" not in ops and ops.get("MatMulInteger", 0) >= 10
+    assert ops.get("DynamicQuantizeLSTM") == 1  # the network's one LSTM, quantised
+    assert "LSTM" not in ops and "Gemm" not in ops and ops.get("MatMulInteger", 0) >= 3  # MLP and head
     assert int8.stat().st_size < 0.6 * fp32.stat().st_size
 
     x = export.seeded_inputs(PARITY_FRAMES, encoding.N_INPUT)
@@ -156,6 +156,10 @@ def test_shipped_int8_is_within_tolerance_of_fp32_on_real_inputs(name: str) -> N
     y_int8 = FusionModel.load(name, precision="int8").run_sequence(x.astype(np.float32))
     rel = np.linalg.norm(y_int8 - y_fp32) / np.linalg.norm(y_fp32)
     assert 0.0 < rel <= INT8_REL_TOL, rel
+    from edge.eval.metrics import jpe_mm
+
+    jpe = [jpe_mm(encoding.decode(y).rot_local, motion.rot_local, motion.shape) for y in (y_int8, y_fp32)]
+    assert abs(jpe[0] - jpe[1]) <= INT8_JPE_TOL_MM, jpe
 
 
 def test_export_is_deterministic(tmp_path):
@@ -191,7 +195,7 @@ def test_export_writes_the_four_artifacts_with_metadata(shipped, tmp_path):
     assert meta["training_data"]["frames"] == 900 and meta["training_data"]["files"] == 2
     assert meta["training"] == {"step": 7}
     assert meta["code_version"] != "" and meta["evaluation"] is None
-    assert meta["int8_op_types"]["DynamicQuantizeLSTM"] == 5
+    assert meta["int8_op_types"]["DynamicQuantizeLSTM"] == 1
     for role in ("fp32", "int8", "pt"):
         assert meta["files"][role]["sha256"] == export.sha256_file(paths[role])
         assert meta["files"][role]["bytes"] == paths[role].stat().st_size

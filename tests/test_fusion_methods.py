@@ -134,6 +134,8 @@ def test_the_per_frame_pipeline_gives_the_sequence_numbers(artifacts: Path, inpu
     frames = fusion_methods.frame_inputs(eval_inputs, use_shape=True, camera=True)
     pipeline = fusion_methods.FusionPipeline(model, eval_inputs.shape)
     rot_cw, t_cw = eval_inputs.rot_camera_from_world, eval_inputs.t_camera_from_world_m
+    if eval_inputs.floor_y_m is not None:  # as run_fusion does
+        pipeline.set_floor(rot_cw, t_cw, eval_inputs.floor_y_m)
     pipeline.reset(rot_cw @ eval_inputs.root_pos0_m + t_cw, rot_cw @ eval_inputs.root_vel0_mps)
     roots, rots = [], []
     for t in range(eval_inputs.n_frames):

@@ -17,8 +17,7 @@ torch = pytest.importorskip("torch")
 from fusionkit import export_tiny_model  # noqa: E402
 
 NAME = "tiny_fusion"
-# int8 vs torch per output value, tiny random model (outputs up to ~0.7): FusionNet's root is a residual on
-# TransNet's, so two nets' quantisation errors add up there (seen 0.09); the shipped models' int8 tolerance
+# int8 vs torch per output value, tiny random model (outputs up to ~0.7); the shipped models' int8 tolerance
 # is checked on real inputs in tests/test_export.py.
 INT8_ATOL = 0.2
 

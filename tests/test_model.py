@@ -203,7 +203,23 @@ def test_checkpoint_rebuilds_the_model(tmp_path: Path) -> None:
 
 def test_default_size_fits_the_edge() -> None:
     config = ModelConfig()
-    assert (config.n_embd, config.n_hidden) == (384, 192)
+    assert (config.n_embd, config.n_hidden, config.dropout) == (256, 128, 0.2)
     model = SiposeNet(config)
-    assert 0.5e6 <= model.n_params() <= 1.5e6  # about 1.3 MB as int8 at most
-    assert model.n_state == 2 * config.n_hidden == 384
+    assert 0.2e6 <= model.n_params() <= 1.5e6  # about 1.3 MB as int8 at most
+    assert model.n_state == 2 * config.n_hidden == 256
+
+
+def test_dropout_acts_in_training_only() -> None:
+    """The MLP's dropout (against memorising 40 minutes of mocap) is off in eval mode, so the exported step,
+    which runs in eval mode, is deterministic."""
+    torch.manual_seed(0)
+    model = SiposeNet(ModelConfig(n_embd=32, n_hidden=16, dropout=0.5))
+    torch.nn.init.normal_(model.head.weight, std=0.1)  # so the features show in y
+    x = torch.randn(1, 5, N_INPUT)
+    model.train()
+    assert not torch.equal(model(x)[0], model(x)[0])
+    model.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(model(x)[0], model(x)[0], atol=0, rtol=0)
+    with pytest.raises(AssertionError):
+        ModelConfig(dropout=1.0)

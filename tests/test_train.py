@@ -19,6 +19,7 @@ from edge.fusion.encoding import N_INPUT, N_OUTPUT, X_SLICES, FrameInputs, decod
 from models.dataset import DatasetSettings, build_dataset  # noqa: E402
 from models.model import ModelConfig, SiposeNet, sipose_loss  # noqa: E402
 from models.train import (  # noqa: E402
+    BEST_NAME,
     CKPT_NAME,
     CURVE_NAME,
     UNSEEN,
@@ -211,8 +212,19 @@ def test_smoke_train_writes_a_checkpoint_and_a_curve_and_resumes(tiny_data: Path
     curve = _curve(out)
     assert [line["step"] for line in curve] == [2, 4, 6]
     assert curve[2]["steps_per_s"] > 0 and curve[2]["elapsed_s"] >= curve[1]["elapsed_s"]
+    # best.pt holds the validation with the lowest JPE sum of the curve so far
+    best = torch.load(out / BEST_NAME, weights_only=True)
+    scores = [sum(v for k, v in line.items() if k.endswith("_jpe_mm")) for line in curve]
+    assert best["step"] == curve[int(np.argmin(scores))]["step"]
+    # --init starts from committed weights (a NAME.pt-like dict: weights + config) with a fresh optimizer
+    weights_only = out / "weights.pt"
+    torch.save(SiposeNet.from_checkpoint(ckpt_path).checkpoint_dict(), weights_only)
+    fresh = train(_cfg(tiny_data, tmp_path / "init", max_steps=2, init=str(weights_only)))
+    assert fresh["step"] == 2 and fresh["init_from"] == str(weights_only)
     with pytest.raises(TrainError, match="model config"):
         train(_cfg(tiny_data, out, max_steps=7, resume=True, n_hidden=8))
+    with pytest.raises(TrainError, match="--init"):
+        train(_cfg(tiny_data, tmp_path / "init2", max_steps=2, init=str(weights_only), n_hidden=8))
 
 
 def test_train_refuses_windows_longer_than_the_data(tiny_data: Path, tmp_path: Path) -> None:

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from edge.body.keypoints import root_from_hips_m
-from edge.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from edge.body.rotations import matrix_to_quat, quat_to_matrix
 from edge.body.shape import BodyShape
 from edge.body.skeleton import COCO17_INDEX, IMU_JOINTS, IMU_SITE_ORDER, JOINT_INDEX, N_JOINTS, PARENTS
 
@@ -75,43 +75,76 @@ COLLARS: tuple[tuple[int, int, int], ...] = (
     (_J["L_Collar"], _J["L_Shoulder"], _K["left_shoulder"]),
     (_J["R_Collar"], _J["R_Shoulder"], _K["right_shoulder"]),
 )
+# The tables as index arrays, so each kind of chain is solved in one vectorised step.
+_SITE_OF_JOINT = {joint: IMU_SITE_ORDER.index(site) for site, joint in IMU_JOINTS.items()}
+_POD_CHAIN_SITES = [_SITE_OF_JOINT[c[0]] for c in POD_CHAINS]
+_POD_CHAIN_CHILDREN = [c[1] for c in POD_CHAINS]
+_POD_CHAIN_KP = ([c[2] for c in POD_CHAINS], [c[3] for c in POD_CHAINS])
+_LIMB_JOINTS, _LIMB_CHILDREN = [c[0] for c in LIMB_CHAINS], [c[1] for c in LIMB_CHAINS]
+_LIMB_SITES = [c[2] for c in LIMB_CHAINS]
+_LIMB_KP = ([c[3] for c in LIMB_CHAINS], [c[4] for c in LIMB_CHAINS])
+_COLLAR_JOINTS, _COLLAR_SHOULDERS = [c[0] for c in COLLARS], [c[1] for c in COLLARS]
+_COLLAR_KP = [c[2] for c in COLLARS]
 PELVIS_SITE = IMU_SITE_ORDER.index("pelvis")
 HEAD_SITE = IMU_SITE_ORDER.index("head")
 _SHOULDER_KP = (_K["left_shoulder"], _K["right_shoulder"])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (np.cross is ten times slower on the small arrays of one frame)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(v / |v|, |v| > 1e-9) over the last axis; a zero vector gives (0, False)."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
     ok = n[..., 0] > 1e-9
     return np.where(ok[..., None], v / np.maximum(n, 1e-12), 0.0), ok
 
 
-def swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation (..., 3, 3) taking unit vectors a (..., 3) to b (..., 3) (Rodrigues).
+_EYE = np.eye(3)
 
-    Opposite vectors turn by pi about an axis perpendicular to a."""
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis, axis=-1)
-    cos = np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)
-    angle = np.arctan2(sin, cos)
-    # perpendicular fallback for a ~ -b: a x (1,0,0) or a x (0,1,0)
-    alt = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
-    axis = np.where((sin > 1e-9)[..., None], axis, alt)
-    axis, _ = _unit(axis)
-    return axis_angle_to_matrix(axis * angle[..., None])
+
+def swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (..., 3, 3) taking unit vectors a (..., 3) to b (..., 3).
+
+    With v = a x b and c = a . b it is I + [v]x + [v]x^2 / (1 + c) (Rodrigues without the trigonometry);
+    opposite vectors turn by pi about an axis perpendicular to a."""
+    v = _cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    zero = np.zeros_like(c)
+    skew = np.stack(
+        [
+            np.stack([zero, -v[..., 2], v[..., 1]], -1),
+            np.stack([v[..., 2], zero, -v[..., 0]], -1),
+            np.stack([-v[..., 1], v[..., 0], zero], -1),
+        ],
+        axis=-2,
+    )
+    opposite = c < -1.0 + 1e-9
+    rot = _EYE + skew + (skew @ skew) / np.where(opposite, 1.0, 1.0 + c)[..., None, None]
+    # a half turn about a x (1,0,0) or a x (0,1,0): 2 u u^T - I
+    u, _ = _unit(_cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])))
+    half = 2.0 * u[..., :, None] * u[..., None, :] - _EYE
+    return np.where(opposite[..., None, None], half, rot)
 
 
 def fraction(rot: np.ndarray, f: float) -> np.ndarray:
-    """rot^f (..., 3, 3): the same axis, f times the angle."""
-    return axis_angle_to_matrix(matrix_to_axis_angle(rot) * f)
+    """rot^f (..., 3, 3): the same axis, f times the angle (by the quaternion with w >= 0: the shorter
+    way, angles up to pi)."""
+    q = matrix_to_quat(rot)  # (..., 4), w = cos(angle / 2) >= 0
+    half = np.arctan2(np.sqrt(np.sum(q[..., 1:] * q[..., 1:], axis=-1)), q[..., 0])  # angle / 2
+    scale = np.where(half > 1e-12, np.sin(f * half) / np.where(half > 1e-12, np.sin(half), 1.0), f)
+    return quat_to_matrix(np.concatenate([np.cos(f * half)[..., None], q[..., 1:] * scale[..., None]], -1))
 
 
 def _frame(up: np.ndarray, lateral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """An orthonormal frame (..., 3, 3), columns (lateral', up, forward), from an up and a lateral vector."""
     e_up, ok_up = _unit(up)
     e_lat, ok_lat = _unit(lateral - np.sum(lateral * e_up, -1, keepdims=True) * e_up)
-    return np.stack([e_lat, e_up, np.cross(e_lat, e_up)], axis=-1), ok_up & ok_lat
+    return np.stack([e_lat, e_up, _cross(e_lat, e_up)], axis=-1), ok_up & ok_lat
 
 
 TRUNK_ITERATIONS = 1
@@ -159,13 +192,13 @@ def keypoint_ik(
     pods = np.broadcast_to(pods, lead + pods.shape[-3:]).copy()
     offsets = shape.offsets_m()  # (24, 3), each joint in its parent's frame
     # The pods' segments turned to point at the keypoint below them, where it is seen.
-    for joint, child, kp_a, kp_b in POD_CHAINS:
-        site = IMU_SITE_ORDER.index(next(k for k, v in IMU_JOINTS.items() if v == joint))
-        rest_dir, _ = _unit(offsets[child])
-        obs_dir, ok_dir = _unit(p[..., kp_b, :] - p[..., kp_a, :])
-        ok = ok_dir & sure_kp[..., kp_a] & sure_kp[..., kp_b]
-        pod = pods[..., site, :, :]
-        pods[..., site, :, :] = np.where(ok[..., None, None], swing(pod @ rest_dir, obs_dir) @ pod, pod)
+    sites, kp_a, kp_b = _POD_CHAIN_SITES, _POD_CHAIN_KP[0], _POD_CHAIN_KP[1]
+    obs_dir, ok_dir = _unit(p[..., kp_b, :] - p[..., kp_a, :])  # (..., 4, 3)
+    ok = ok_dir & sure_kp[..., kp_a] & sure_kp[..., kp_b]
+    pod = pods[..., sites, :, :]  # (..., 4, 3, 3)
+    rest_dir, _ = _unit(offsets[_POD_CHAIN_CHILDREN])  # (4, 3)
+    turned = swing((pod @ rest_dir[:, :, None])[..., 0], obs_dir) @ pod
+    pods[..., sites, :, :] = np.where(ok[..., None, None], turned, pod)
     glob = np.broadcast_to(np.eye(3), lead + (N_JOINTS, 3, 3)).copy()  # rot_frame_from_joint
     seen = np.zeros(lead + (N_JOINTS,), dtype=bool)
     for site, joint in IMU_JOINTS.items():
@@ -196,36 +229,31 @@ def keypoint_ik(
         seen[..., joint] = trunk_ok
     glob[..., _J["Neck"], :, :] = spine3 @ fraction(np.swapaxes(spine3, -1, -2) @ head, 0.5)
 
-    # Joint positions down the trunk (in the frame, from the root), for the collars.
-    def position(joint: int) -> np.ndarray:
-        chain = []
-        while joint > 0:
-            chain.append(joint)
-            joint = PARENTS[joint]
-        pos = root_m
-        for j in reversed(chain):
-            pos = pos + glob[..., PARENTS[j], :, :] @ offsets[j]
-        return pos
-
-    for collar, shoulder, kp in COLLARS:
-        glob[..., collar, :, :] = spine3
-        rest_dir, ok_rest = _unit(offsets[shoulder])
-        obs_dir, ok_dir = _unit(p[..., kp, :] - position(collar))
-        ok = trunk_ok & ok_dir & bool(ok_rest)
-        turned = swing(spine3 @ rest_dir, obs_dir) @ spine3
-        glob[..., collar, :, :] = np.where(ok[..., None, None], turned, spine3)
-        seen[..., collar] = ok
+    # Collars: a shrug that puts each shoulder joint on its keypoint, seen from the collar joint.
+    spine3_m = root_m
+    for joint in SPINE_JOINTS:
+        spine3_m = spine3_m + (glob[..., PARENTS[joint], :, :] @ offsets[joint][:, None])[..., 0]
+    collars, shoulders, kp = _COLLAR_JOINTS, _COLLAR_SHOULDERS, _COLLAR_KP
+    collar_m = spine3_m[..., None, :] + (spine3[..., None, :, :] @ offsets[collars][..., None])[..., 0]
+    obs_dir, ok_dir = _unit(p[..., kp, :] - collar_m)  # (..., 2, 3)
+    rest_dir, ok_rest = _unit(offsets[shoulders])  # (2, 3)
+    ok = trunk_ok[..., None] & ok_dir & ok_rest
+    spine3_2 = spine3[..., None, :, :]
+    turned = swing((spine3_2 @ rest_dir[:, :, None])[..., 0], obs_dir) @ spine3_2
+    glob[..., collars, :, :] = np.where(ok[..., None, None], turned, spine3_2)
+    seen[..., collars] = ok
 
     # Limbs: thigh / upper arm from the pod below, turned to point at the next keypoint.
-    for joint, child, site, kp_a, kp_b in LIMB_CHAINS:
-        below = pods[..., site, :, :]
-        rest_dir, _ = _unit(offsets[child])
-        obs_dir, ok_dir = _unit(p[..., kp_b, :] - p[..., kp_a, :])
-        ok = ok_dir & seen_kp[..., kp_a] & seen_kp[..., kp_b]
-        turned = swing(below @ rest_dir, obs_dir) @ below
-        glob[..., joint, :, :] = np.where(ok[..., None, None], turned, below)
-        seen[..., joint] = ok
-        seen[..., child] = ok  # the hinge below it is the pod's relative to this segment
+    joints, children, sites = _LIMB_JOINTS, _LIMB_CHILDREN, _LIMB_SITES
+    kp_a, kp_b = _LIMB_KP
+    below = pods[..., sites, :, :]  # (..., 4, 3, 3)
+    rest_dir, _ = _unit(offsets[children])
+    obs_dir, ok_dir = _unit(p[..., kp_b, :] - p[..., kp_a, :])
+    ok = ok_dir & seen_kp[..., kp_a] & seen_kp[..., kp_b]
+    turned = swing((below @ rest_dir[:, :, None])[..., 0], obs_dir) @ below
+    glob[..., joints, :, :] = np.where(ok[..., None, None], turned, below)
+    seen[..., joints] = ok
+    seen[..., children] = ok  # the hinge below it is the pod's relative to this segment
 
     # Joints without a keypoint or pod turn with their parent (local identity).
     for joint in (_J["L_Ankle"], _J["R_Ankle"], _J["L_Foot"], _J["R_Foot"]):

@@ -295,12 +295,13 @@ def write_report(report: dict, path: str | Path) -> None:
 
 def format_table(report: dict) -> str:
     """The report's metrics as a fixed-width text table, one row per (condition, method)."""
-    header = ("condition", "method", *METRIC_KEYS, "frames")
+    columns = (*METRIC_KEYS, "contact_f1")
+    header = ("condition", "method", *columns, "frames")
     rows = [header]
     for cond, block in report["conditions"].items():
         for method, row in block["methods"].items():
             cells = [cond, method]
-            cells += ["-" if row[k] is None else f"{row[k]:.2f}" for k in METRIC_KEYS]
+            cells += ["-" if row.get(k) is None else f"{row[k]:.2f}" for k in columns]
             cells.append(str(row["frames"]))
             rows.append(tuple(cells))
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]

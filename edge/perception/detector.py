@@ -1,6 +1,6 @@
 """The pluggable 2D keypoint detector stage: one image in, COCO-17 keypoints in pixels out.
 
-Everything after this stage (stereo lifting, the KENet, the fusion network) sees only `Keypoints2D`, so
+Everything after this stage (stereo lifting, the geometric IK, the fusion network) sees only `Keypoints2D`, so
 it never depends on which detector produced them (DESIGN.md, "Camera and keypoints").
 
 Conventions of `Keypoints2D`:

@@ -2,8 +2,8 @@
 
 p_C is edge.perception.lifting's stereo lift in the rectified left camera's frame. p_R, the root-relative
 keypoints, is p_C about its hip centre: the live detectors give 2D points only, and the stereo lift is
-already metric (the paper takes p_R from a monocular 3D estimator; KENet was trained with a p_R noise of
-a few cm, the size of the lift's own at 2-4 m). Without both hips there is no root, so p_R and the
+already metric (the paper takes p_R from a monocular 3D estimator; the network is trained with a p_R noise
+of a few cm, the size of the lift's own at 2-4 m). Without both hips there is no root, so p_R and the
 confidences are zeroed: a partial camera dropout for the model and the tracker.
 """
 
