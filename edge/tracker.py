@@ -43,8 +43,9 @@ the filter is three 3-state filters with one covariance, in plain floats. The sa
    the root is hung from that foot, which stays where it was planted and moves at most
    `contact_slide_mps * dt_s` a frame toward where the filter's position puts it (a foot lock), so the
    frame-to-frame noise of the pose and the camera does not make the feet slide. The filter itself is
-   not changed (`filter_pos_camera_m`): it keeps the camera's full weight, and the output returns to it as
-   soon as the foot lifts.
+   not changed (`filter_pos_camera_m`): it keeps the camera's full weight. The output is continuous: a
+   newly planted foot is anchored where the output has it, and without a lock the output returns to the
+   filter at that same rate.
 
 After a long dropout the position's std (`position_std_m`) has grown; past `uncertain_std_m` the state
 says so (`root_uncertain`, sent as PoseFlags.ROOT_UNCERTAIN).
@@ -189,12 +190,11 @@ class TrackerSettings:
     # The acceleration terms (models/README.md, "The 2 s camera dropout": TE with the camera / during a 2 s
     # dropout on the validation subjects): 1.0 m/s^2 while the pod's acceleration was taken as the root's
     # (6.04 / 21.6 cm); 0.1 on the pod's point (4.45 / 17.8 cm); 0.05 with the bias state (3.62 / 11.4 cm).
-    # With the network of encoding v2, whose contact output works (F1 about 0.85), the contact terms were
-    # tuned on the TRAINING subjects 01, 16, 60 (stereo / dropout, 10 s a file, TE cm and FS mm): contact
-    # std 1.0 -> 0.15 m/s took the dropout TE from 35.7 to 10.5 cm; the foot lock (contact_slide_mps)
-    # 0 / 0.06 / 0.2 m/s gave stereo TE 5.9 / 8.0 / 7.0 cm against FS 20.9 / 8.6 / 9.7 mm (15 s a file);
-    # with the contact std 0.15, 0.2 gave TE 6.6 / 9.7 cm, FS 9.7 / 9.5 mm. Trusting the camera less
-    # (pos_noise_m 0.02) cost TE (9.0 cm) for no FS.
+    # With the network of encoding v2, whose contact output works (F1 about 0.8), the contact terms were
+    # tuned on the TRAINING subjects 01, 16, 60 (stereo / dropout, 10 s a file): the contact std 1.0 -> 0.15
+    # m/s took the dropout TE from 35.7 to 10.5 cm (15 s a file); the foot lock's contact_slide_mps 0 / 0.2 /
+    # 0.5 / 1.0 m/s gave stereo TE 5.6 / 8.1 / 5.9 / 5.6 cm against FS 19.7 / 9.1 / 12.1 / 15.6 mm. Trusting
+    # the camera less (pos_noise_m 0.02) cost TE (9.0 cm) for no FS.
     acc_noise_mps2: float = 0.05  # process noise: white acceleration std not explained by the pelvis IMU
     # The acceleration's bias (the tilt error's gravity): its prior std and its random walk. 0 and 0: none.
     acc_bias_std_mps2: float = 0.1
@@ -224,7 +224,7 @@ class TrackerSettings:
     # most this fast in the camera frame, and the root follows the pose from it (a foot lock). So the feet do
     # not slide with the frame-to-frame noise of the pose and the camera; the filter's pull is felt at this
     # rate. 0: no lock.
-    contact_slide_mps: float = 0.2
+    contact_slide_mps: float = 0.5
     # Past this position std (per axis, m) the root is uncertain (`root_uncertain`; PoseFlags.ROOT_UNCERTAIN):
     # a long dropout's state, honest about itself.
     uncertain_std_m: float = 0.2
@@ -321,6 +321,7 @@ class RootTracker:
         self._since_return_s = math.inf  # time since the camera came back after a dropout
         self._returning = False  # the camera is back after a dropout and the root not yet caught up
         self._anchor: tuple[int, Vec3] | None = None  # (foot, its position, camera frame) while planted
+        self._offset: Vec3 = zero  # the output minus the filter's position (the foot lock's)
         self.last_pos_correction_m = 0.0  # |position change| applied by the last frame's updates (diagnostic)
 
     @property
@@ -369,9 +370,11 @@ class RootTracker:
     def _foot_lock(
         self, pos_filter: Vec3, feet_rel_m: np.ndarray, contact_l: float, contact_r: float, slide_m: float
     ) -> Vec3:
-        """The output position: the planted foot held where it was planted (moving at most slide_m this
-        frame, toward where the filter's position puts it), the root hung from it; the filter itself is
-        not changed, so it keeps the camera's full weight. The anchor follows the foot to the next frame."""
+        """The output position, the filter's plus an offset that keeps the output continuous: while a foot
+        stays planted it is held where it was planted, moving at most slide_m this frame toward where the
+        filter's position puts it, and the root hangs from it; otherwise (and from one planted foot to the
+        other) the offset shrinks by at most slide_m a frame. The filter itself is not changed, so it keeps
+        the camera's full weight."""
         s = self.settings
         feet = np.asarray(feet_rel_m, dtype=np.float64).reshape(2, 3)
         planted: int | None = None
@@ -380,21 +383,31 @@ class RootTracker:
             # hysteresis: keep the anchored foot while it is still planted
             if self._anchor is not None and (contact_l, contact_r)[self._anchor[0]] > s.contact_threshold:
                 planted = self._anchor[0]
-        if planted is None:
-            self._anchor = None
-            return pos_filter
-        pos = pos_filter
-        foot = [p + f for p, f in zip(pos, feet[planted].tolist(), strict=True)]
-        if self._anchor is not None and self._anchor[0] == planted:
+        offset = self._offset
+        if planted is not None and self._anchor is not None and self._anchor[0] == planted:
+            rel = feet[planted].tolist()
             anchor = self._anchor[1]
-            step = [f - a for f, a in zip(foot, anchor, strict=True)]
+            step = [
+                p + r - a for p, r, a in zip(pos_filter, rel, anchor, strict=True)
+            ]  # toward the filter's foot
             norm = math.hypot(*step)
             if norm > slide_m:
                 step = [d * slide_m / norm for d in step]
-            foot = [a + d for a, d in zip(anchor, step, strict=True)]
-            pos = tuple(f - r for f, r in zip(foot, feet[planted].tolist(), strict=True))  # type: ignore[assignment]
-        self._anchor = (planted, tuple(foot))  # type: ignore[assignment]
-        return pos
+            out = tuple(a + d - r for a, d, r in zip(anchor, step, rel, strict=True))
+            offset = tuple(o - p for o, p in zip(out, pos_filter, strict=True))
+        else:  # no lock this frame: the offset shrinks toward the filter, by at most slide_m
+            norm = math.hypot(*offset)
+            if norm > 0:
+                offset = tuple(o * max(0.0, 1.0 - slide_m / norm) for o in offset)
+        self._offset = offset  # type: ignore[assignment]
+        out = tuple(p + o for p, o in zip(pos_filter, offset, strict=True))
+        # a newly planted foot is anchored where the output puts it, so the output does not jump
+        self._anchor = (
+            None
+            if planted is None
+            else (planted, tuple(o + r for o, r in zip(out, feet[planted].tolist(), strict=True)))
+        )  # type: ignore[assignment]
+        return out  # type: ignore[return-value]
 
     def update(
         self,

@@ -396,29 +396,40 @@ def test_floor_and_physics_settings_are_checked() -> None:
 
 
 def test_the_planted_foot_is_locked_in_the_output_not_in_the_filter() -> None:
-    """Standing still on the left foot while the pose's foot (relative to the root) jitters by 2 cm a frame:
-    the output's planted foot moves at most contact_slide_mps * dt a frame, while the filter itself runs as
-    it would without the lock (it keeps the camera's full weight); lifting the foot releases the lock."""
+    """Standing on the left foot, then on the right, then lifting both, while the pose's feet (relative to the
+    root) jitter by 2 cm a frame: the output's planted foot moves at most contact_slide_mps * dt a frame; the
+    output never jumps (from foot to foot, or back to the filter once no foot is planted: it departs from
+    the filter's motion by at most that per frame); the filter itself runs as it would without the lock."""
     rng = np.random.default_rng(11)
-    n = 120
+    n = 160
     settings = TrackerSettings()
+    slide_m = settings.contact_slide_mps * DT_S
     locked, free = RootTracker(settings), RootTracker(TrackerSettings(contact_slide_mps=0.0))
     root = np.array([0.0, 0.1, 3.0])
     feet = FEET_REL_M + rng.normal(0.0, 0.02, (n, 2, 3))  # the network's jittery pose
     contact = np.tile([0.9, 0.1], (n, 1))
-    contact[100:] = [0.1, 0.1]  # the foot lifted for the last frames
-    foot_out = np.empty((n, 3))
+    contact[60:100] = [0.1, 0.9]  # the right foot planted
+    contact[100:] = [0.1, 0.1]  # both lifted
+    out, filt = np.empty((n, 3)), np.empty((n, 3))
     for tracker in (locked, free):
         tracker.reset(root, np.zeros(3))
     for i in range(n):
         t_meas = root + rng.normal(0.0, 0.01, 3)
         args = (np.zeros(3), t_meas, np.zeros(3), 0.9, contact[i], DT_S, None, feet[i])
-        out = locked.update(*args)
+        out[i] = locked.update(*args)
         free.update(*args)
-        foot_out[i] = out + feet[i, 0]
-        np.testing.assert_allclose(locked.filter_pos_camera_m, free.filter_pos_camera_m, atol=1e-12)
-    slide_m = np.linalg.norm(np.diff(foot_out[:100], axis=0), axis=1)
-    assert slide_m.max() <= settings.contact_slide_mps * DT_S + 1e-12
-    free_slide_m = np.linalg.norm(np.diff(free.root_pos_camera_m + feet[-2:, 0], axis=0), axis=1)
-    assert free_slide_m.max() > 5 * settings.contact_slide_mps * DT_S  # the jitter a lock takes out
-    np.testing.assert_allclose(locked.root_pos_camera_m, locked.filter_pos_camera_m)  # released
+        filt[i] = locked.filter_pos_camera_m
+        np.testing.assert_allclose(filt[i], free.filter_pos_camera_m, atol=1e-12)
+    for first, last, foot in ((0, 60, 0), (60, 100, 1)):
+        foot_m = out[first:last] + feet[first:last, foot]
+        assert np.linalg.norm(np.diff(foot_m, axis=0), axis=1).max() <= slide_m + 1e-12
+    # no jump: from foot to foot (frame 60) and once no foot is planted (from frame 100) each frame departs
+    # from the filter's own motion by at most slide_m (while locked it follows the planted foot instead)
+    departure_m = np.linalg.norm(np.diff(out - filt, axis=0), axis=1)  # [i] is frame i + 1
+    assert departure_m[59] <= slide_m + 1e-12 and departure_m[99:].max() <= slide_m + 1e-12
+    assert departure_m[:59].max() > 2 * slide_m  # (locked, the root follows the jittery foot)
+    offset_m = np.linalg.norm(out - filt, axis=1)
+    assert offset_m[60] > 2 * slide_m  # the lock had taken the output off the filter...
+    assert np.all(np.diff(offset_m[100:]) <= 1e-12) and offset_m[-1] < offset_m[100]  # ...and it returns
+    free_slide_m = np.linalg.norm(np.diff(filt[:60] + feet[:60, 0], axis=0), axis=1)
+    assert free_slide_m.max() > 5 * slide_m  # the jitter a lock takes out
