@@ -37,6 +37,9 @@ class ModelConfig:
     n_embd: int = 256  # MLP width in front of the LSTM
     n_hidden: int = 128  # LSTM hidden size
     dropout: float = 0.2  # on the MLP's features while training (40 minutes of mocap are memorised fast)
+    # the pose from the frame's own features alone (the LSTM then gives T, dT and the contact): a recurrent
+    # pose head memorised the training motions (models/README.md, "What each change did")
+    pose_per_frame: bool = True
     use_shape: bool = True  # False: the no_shape ablation (mean body in the inputs; true body in the loss)
     n_input: int = N_INPUT
     n_output: int = N_OUTPUT
@@ -51,7 +54,8 @@ class ModelConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         assert not unknown, f"unknown ModelConfig keys {sorted(unknown)}"
-        return cls(**d)
+        # configs written before these fields existed: no dropout (it has no weights), a recurrent pose
+        return cls(**({"dropout": 0.0, "pose_per_frame": False} | d))
 
 
 def sixd_to_matrix(sixd: torch.Tensor) -> torch.Tensor:
@@ -104,9 +108,13 @@ class SiposeNet(nn.Module):
         )
         self.lstm = nn.LSTM(config.n_embd, config.n_hidden, batch_first=True)
         self.head = nn.Linear(config.n_hidden + config.n_embd, N_OUTPUT)
-        # start at the geometry: the head's first output is a small correction
-        nn.init.normal_(self.head.weight, std=1e-3)
-        nn.init.zeros_(self.head.bias)
+        # with pose_per_frame, the pose's correction comes from this head over the frame's features instead
+        self.pose_head = nn.Linear(config.n_embd, Y_SLICES["rot6d"].stop) if config.pose_per_frame else None
+        # start at the geometry: the heads' first outputs are small corrections
+        for head in (self.head, self.pose_head):
+            if head is not None:
+                nn.init.normal_(head.weight, std=1e-3)
+                nn.init.zeros_(head.bias)
         self.n_state = 2 * config.n_hidden
         # y's base: the IK's 6D for the pose, the camera's root measurement for T (both taken from x)
         base_idx = torch.full((N_OUTPUT,), -1, dtype=torch.long)
@@ -136,7 +144,11 @@ class SiposeNet(nn.Module):
         feat = self.mlp(x)  # (B, T, n_embd)
         out, (h, c) = self.lstm(feat, (h, c))  # (B, T, n_hidden)
         base = x[..., self.base_idx] * self.base_mask  # (B, T, N_OUTPUT)
-        y = base + self.head(torch.cat([out, feat], dim=-1))
+        delta = self.head(torch.cat([out, feat], dim=-1))
+        if self.pose_head is not None:
+            pose = Y_SLICES["rot6d"]
+            delta = torch.cat([self.pose_head(feat), delta[..., pose.stop :]], dim=-1)
+        y = base + delta
         return y, {"base": base}, torch.cat([h[0], c[0]], dim=-1)
 
     def step(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -81,6 +81,7 @@ class TrainConfig:
     n_embd: int = 256
     n_hidden: int = 128
     dropout: float = 0.2
+    pose_per_frame: int = 1  # 1: the pose from the frame's features alone (ModelConfig.pose_per_frame)
     use_shape: int = 1  # 0: the no_shape ablation (mean body in, true body in the FK loss)
     # data
     window_frames: int = 180  # 3 s at 60 Hz

@@ -223,3 +223,20 @@ def test_dropout_acts_in_training_only() -> None:
         torch.testing.assert_close(model(x)[0], model(x)[0], atol=0, rtol=0)
     with pytest.raises(AssertionError):
         ModelConfig(dropout=1.0)
+
+
+def test_the_pose_is_per_frame_and_the_root_and_contact_recurrent() -> None:
+    """pose_per_frame (the default): the pose of a frame depends on that frame alone, so a different past
+    leaves it unchanged, while T, dT and the contact still carry the LSTM's memory."""
+    torch.manual_seed(1)
+    model = SiposeNet(ModelConfig(n_embd=32, n_hidden=16, dropout=0.0)).eval()
+    assert model.config.pose_per_frame and ModelConfig().pose_per_frame
+    for head in (model.head, model.pose_head):
+        torch.nn.init.normal_(head.weight, std=0.1)
+    x = torch.randn(1, 6, N_INPUT)
+    other_past = torch.cat([torch.randn(1, 5, N_INPUT), x[:, 5:]], dim=1)
+    with torch.no_grad():
+        y, y_other = model(x)[0][:, -1], model(other_past)[0][:, -1]
+    pose = Y_SLICES["rot6d"]
+    torch.testing.assert_close(y[..., pose], y_other[..., pose], atol=1e-6, rtol=0)
+    assert (y[..., pose.stop :] - y_other[..., pose.stop :]).abs().max() > 1e-3
