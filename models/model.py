@@ -2,12 +2,13 @@
 
 One network, corrected geometry: an MLP over the frame's encoded inputs (edge.fusion.encoding: the pods,
 the body-frame keypoints and the pose solved from them by edge.body.ik), ONE causal LSTM for what the past
-frames tell, and a linear head fed by both the LSTM and the frame's own features. The pose is predicted as
-a correction of the geometric solution (rot6d = the IK's 6D + the head's), T as a correction of the
-camera's root measurement, so the network learns what the geometry gets wrong (noise, hidden points, the
-spine and the collars) rather than the geometry itself. The paper's five networks (TransNet, IENet,
-KENet, FusionNet, RefineNet) learn that geometry from data; with our 40 minutes of mocap and CPU training
-they left the pose to the IMUs (models/README.md, "What each change did").
+frames tell, and linear heads. The pose is predicted as a correction of the geometric solution (rot6d =
+the IK's 6D + the pose head's), from the frame's own MLP features (`pose_per_frame`: a recurrent pose
+memorised the 40 minutes of training motion); T (a correction of the camera's root measurement), dT and the
+foot contact come from a head over the LSTM and the features. So the network learns what the geometry gets
+wrong (noise, hidden points, the spine and the collars) rather than the geometry itself. The paper's five
+networks (TransNet, IENet, KENet, FusionNet, RefineNet) learn that geometry from data; with our 40 minutes of
+mocap and CPU training they left the pose to the IMUs (models/README.md, "What each change did").
 
 The paper uses Mamba blocks and says any causal temporal model works; onnxruntime's dynamic int8 quantises
 the LSTM op (DESIGN.md).
@@ -34,9 +35,9 @@ NETWORK_NAMES = ("fusion",)  # the recurrent networks, in state order
 
 @dataclass
 class ModelConfig:
-    n_embd: int = 256  # MLP width in front of the LSTM
+    n_embd: int = 512  # MLP width (the pose's features, and the LSTM's input)
     n_hidden: int = 128  # LSTM hidden size
-    dropout: float = 0.2  # on the MLP's features while training (40 minutes of mocap are memorised fast)
+    dropout: float = 0.0  # on the MLP's features while training (0.2 did not keep a recurrent pose general)
     # the pose from the frame's own features alone (the LSTM then gives T, dT and the contact): a recurrent
     # pose head memorised the training motions (models/README.md, "What each change did")
     pose_per_frame: bool = True
@@ -212,6 +213,24 @@ def _translation_losses(
     return (err_t * w).sum() / w.sum().clamp_min(1.0), err_dt.mean()
 
 
+def _pose_terms(
+    y: torch.Tensor, batch: dict[str, torch.Tensor]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(L_rot over joints 1..23, L_FK, the posed joints (B, T, 24, 3) in the root frame) of y's pose."""
+    rot = y_rot_local(y)  # (B, T, 24, 3, 3)
+    rot_true = y_rot_local(batch["y_true"])
+    pos_m = forward_kinematics(rot, batch["offsets_m"])
+    return _sq(rot[:, :, 1:] - rot_true[:, :, 1:], 3), _sq(pos_m - batch["j_true_m"], 2), pos_m
+
+
+def pose_loss(y: torch.Tensor, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    """The pose term alone, LAMBDA_PHI (L_rot + LAMBDA_FK L_FK): the per-frame pose stage of train.py."""
+    l_rot, l_fk, _ = _pose_terms(y, batch)
+    phi = l_rot + LAMBDA_FK * l_fk
+    total = LAMBDA_PHI * phi
+    return total, {"phi": float(phi.detach()), "total": float(total.detach())}
+
+
 def sipose_loss(
     y: torch.Tensor, aux: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], fps: float
 ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -226,11 +245,7 @@ def sipose_loss(
     from edge.fusion.encoding import VEL_SCALE_MPS
 
     y_true = batch["y_true"]
-    rot = y_rot_local(y)  # (B, T, 24, 3, 3)
-    rot_true = y_rot_local(y_true)
-    pos_m = forward_kinematics(rot, batch["offsets_m"])  # (B, T, 24, 3) root frame
-    l_rot = _sq(rot[:, :, 1:] - rot_true[:, :, 1:], 3)
-    l_fk = _sq(pos_m - batch["j_true_m"], 2)
+    l_rot, l_fk, pos_m = _pose_terms(y, batch)
     l_t, l_dt = _translation_losses(
         y[..., Y_SLICES["root_pos"]], y[..., Y_SLICES["root_vel"]], y_true, fps, batch["root_seen"]
     )

@@ -3,7 +3,10 @@
     python -m models.train [--data DIR] [--out DIR] [--max-minutes M] [--use-shape 0|1] [--resume] ...
     sipose train ...                       (the same, via edge/cli_train.py)
 
-Every option is a field of `TrainConfig` below (the one defaults block; `--name-with-dashes`). Sampling:
+Every option is a field of `TrainConfig` below (the one defaults block; `--name-with-dashes`). Two stages
+(`--stage`): "pose" trains the per-frame pose alone on batches of `batch_size` random frames (the pose loss;
+a frame's camera absent with `extra_dropout_prob`); "joint" trains on windows with every loss, after a pose
+stage with `--init OUT/best.pt --freeze-pose 1` (the shipped recipe, models/README.md). Window sampling:
 random windows of `window_frames` from the training subjects' files; per window one keypoint condition drawn
 by `condition_weights` (mostly `stereo` and `dropout`), then with `extra_dropout_prob` one more random camera
 dropout segment (confidences -> 0) and with `imu_only_prob` no keypoints at all, so the model degrades
@@ -52,7 +55,14 @@ from edge.fusion.encoding import (
     imu_rot_world_from_bone,
     targets,
 )
-from models.model import ModelConfig, SiposeNet, forward_kinematics, offsets_from_bone_lengths, sipose_loss
+from models.model import (
+    ModelConfig,
+    SiposeNet,
+    forward_kinematics,
+    offsets_from_bone_lengths,
+    pose_loss,
+    sipose_loss,
+)
 from models.model import y_rot_local as _y_rot_local
 
 UNSEEN = "unseen"  # the encoded inputs of a sequence with the camera absent (Sequence.x)
@@ -77,10 +87,14 @@ class TrainConfig:
     out: str = "out/fusion"  # ckpt.pt goes here
     resume: bool = False  # continue from OUT/ckpt.pt
     init: str = ""  # start from these weights (a shipped NAME.pt or a ckpt.pt) with a fresh optimizer
+    # "pose": the per-frame pose alone, on batches of `batch_size` random frames (the pose loss only);
+    # "joint": windows and every loss. The shipped recipe: "pose", then "joint" from it with freeze_pose.
+    stage: str = "joint"
+    freeze_pose: int = 0  # 1: the MLP and the pose head are not trained (after a "pose" stage)
     # model (ModelConfig)
-    n_embd: int = 256
+    n_embd: int = 512
     n_hidden: int = 128
-    dropout: float = 0.2
+    dropout: float = 0.0
     pose_per_frame: int = 1  # 1: the pose from the frame's features alone (ModelConfig.pose_per_frame)
     use_shape: int = 1  # 0: the no_shape ablation (mean body in, true body in the FK loss)
     # data
@@ -100,7 +114,7 @@ class TrainConfig:
     imu_only_prob: float = 0.05  # a window without any keypoints
     # optimisation
     lr: float = 1e-3  # peak; linear warm-up, then cosine to lr / 10 over the step or time budget
-    weight_decay: float = 0.01  # AdamW's: with dropout, against memorising the training motions
+    weight_decay: float = 0.0  # AdamW's (0.01 with dropout 0.2 did not stop a recurrent pose memorising)
     warmup_steps: int = 50
     grad_clip: float = 1.0
     max_steps: int = 100_000
@@ -275,6 +289,25 @@ def sample_batch(rng: np.random.Generator, seqs: list[Sequence], cfg: TrainConfi
     return _window_batch(items, window)
 
 
+def sample_frames(
+    rng: np.random.Generator, seqs: list[Sequence], cfg: TrainConfig
+) -> dict[str, torch.Tensor]:
+    """A batch of `batch_size` random single frames (the "pose" stage): any file, frame and condition, the
+    camera absent with `extra_dropout_prob` (the pose must come from the pods then). As one-frame windows, so
+    the loss and the model take them as they take windows."""
+    weights = np.array([seq.n_frames for seq in seqs], dtype=np.float64)
+    names = sorted(cfg.condition_weights)
+    probs = np.array([cfg.condition_weights[c] for c in names])
+    items = []
+    for i in rng.choice(len(seqs), size=cfg.batch_size, p=weights / weights.sum()):
+        seq = seqs[i]
+        available = [k for k, c in enumerate(names) if c in seq.kp]
+        cond = names[available[rng.choice(len(available), p=probs[available] / probs[available].sum())]]
+        seen = np.array([rng.random() >= cfg.extra_dropout_prob])
+        items.append((seq, int(rng.integers(0, seq.n_frames)), cond, seen))
+    return _window_batch(items, 1)
+
+
 def validation_batches(seqs: list[Sequence], cfg: TrainConfig) -> dict[str, dict[str, torch.Tensor]]:
     """Fixed windows of the validation subjects per VAL_CONDITIONS (the same every evaluation)."""
     window = cfg.window_frames
@@ -338,9 +371,11 @@ def lr_at(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
 CURVE_NAME = "curve.jsonl"
 
 
-def _val_score(metrics: dict[str, float]) -> float:
-    """What `best.pt` minimises: the sum of the validation conditions' JPE (mm); inf without them."""
-    values = [v for k, v in metrics.items() if k.endswith("_jpe_mm")]
+def _val_score(metrics: dict[str, float], pose_frozen: bool = False) -> float:
+    """What `best.pt` minimises: the sum of the validation conditions' JPE (mm), or of their losses when
+    the pose is frozen (then the JPE does not move); inf without them."""
+    suffix = "_loss" if pose_frozen else "_jpe_mm"
+    values = [v for k, v in metrics.items() if k.endswith(suffix)]
     return float(sum(values)) if values else math.inf
 
 
@@ -365,6 +400,8 @@ def save_checkpoint(path: Path, model: SiposeNet, opt: torch.optim.Optimizer, st
 
 def train(cfg: TrainConfig) -> dict:
     """Run a training; returns the final checkpoint's state (step, elapsed_s, last val metrics)."""
+    if cfg.stage not in ("pose", "joint"):
+        raise TrainError(f"stage {cfg.stage!r}: expected pose or joint")
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else "cpu")
@@ -390,7 +427,13 @@ def train(cfg: TrainConfig) -> dict:
         n_embd=cfg.n_embd, n_hidden=cfg.n_hidden, dropout=cfg.dropout, use_shape=use_shape
     )
     model = SiposeNet(model_config).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.freeze_pose:
+        if model.pose_head is None:
+            raise TrainError("--freeze-pose needs pose_per_frame")
+        for param in [*model.mlp.parameters(), *model.pose_head.parameters()]:
+            param.requires_grad_(False)
+    trained = [param for param in model.parameters() if param.requires_grad]
+    opt = torch.optim.AdamW(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, elapsed_before_s = 0, 0.0
     ckpt_init_from = ""
     if cfg.resume:
@@ -441,18 +484,24 @@ def train(cfg: TrainConfig) -> dict:
             break
         for group in opt.param_groups:
             group["lr"] = lr_at(cfg, step, elapsed_s)
-        batch = to_device(sample_batch(np.random.default_rng([cfg.seed, step]), train_seqs, cfg), device)
-        y, aux, _ = model(batch["x"])
-        loss, parts = sipose_loss(y, aux, batch, fps)
+        rng = np.random.default_rng([cfg.seed, step])
+        if cfg.stage == "pose":
+            batch = to_device(sample_frames(rng, train_seqs, cfg), device)
+            y, aux, _ = model(batch["x"])
+            loss, parts = pose_loss(y, batch)
+        else:
+            batch = to_device(sample_batch(rng, train_seqs, cfg), device)
+            y, aux, _ = model(batch["x"])
+            loss, parts = sipose_loss(y, aux, batch, fps)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(trained, cfg.grad_clip)
         opt.step()
         step += 1
         bar.update(1)
         if step % cfg.log_interval == 0:
             bar.set_postfix(loss=f"{parts['total']:.3f}")
-            keys = ("phi", "t", "dt", "fc", "fs")
+            keys = [k for k in ("phi", "t", "dt", "fc", "fs") if k in parts]
             ms = 1000.0 * (time.monotonic() - log_s) / cfg.log_interval
             log_s = time.monotonic()
             line = " ".join(f"{k} {parts[k]:.4f}" for k in keys)
@@ -461,7 +510,7 @@ def train(cfg: TrainConfig) -> dict:
             metrics = evaluate(model, val_batches, fps)
             tqdm.write(f"step {step} val " + " ".join(f"{k} {v:.2f}" for k, v in metrics.items()))
             _log_curve(out_dir, state(metrics), step - step_before, time.monotonic() - start_s)
-            score = _val_score(metrics)
+            score = _val_score(metrics, bool(cfg.freeze_pose))
             if score < best_score:  # the network memorises the training motions: keep the best it was
                 best_score = score
                 save_checkpoint(out_dir / BEST_NAME, model, opt, state(metrics))

@@ -203,7 +203,7 @@ def test_checkpoint_rebuilds_the_model(tmp_path: Path) -> None:
 
 def test_default_size_fits_the_edge() -> None:
     config = ModelConfig()
-    assert (config.n_embd, config.n_hidden, config.dropout) == (256, 128, 0.2)
+    assert (config.n_embd, config.n_hidden, config.dropout) == (512, 128, 0.0)
     model = SiposeNet(config)
     assert 0.2e6 <= model.n_params() <= 1.5e6  # about 1.3 MB as int8 at most
     assert model.n_state == 2 * config.n_hidden == 256

@@ -30,6 +30,7 @@ from models.train import (  # noqa: E402
     dataset_hash,
     load_dataset,
     sample_batch,
+    sample_frames,
     train,
 )
 
@@ -244,3 +245,30 @@ def test_cli_passes_options_through(tiny_data: Path, tmp_path: Path) -> None:
     assert ckpt["config"]["use_shape"] is False and ckpt["train_config"]["condition_weights"] == {
         "stereo": 1.0
     }
+
+
+def test_the_two_stage_recipe_pose_per_frame_then_the_rest_with_the_pose_frozen(
+    tiny_data: Path, tmp_path: Path
+) -> None:
+    """Stage "pose" trains the pose on random single frames (its loss falls); stage "joint" from it with
+    freeze_pose leaves the MLP and the pose head exactly as they were and trains the LSTM and its head."""
+    pose = train(_cfg(tiny_data, tmp_path / "pose", stage="pose", batch_size=64, max_steps=30, lr=3e-3))
+    assert pose["step"] == 30
+    start = SiposeNet.from_checkpoint(tmp_path / "pose" / BEST_NAME)
+    joint = train(
+        _cfg(
+            tiny_data, tmp_path / "joint", init=str(tmp_path / "pose" / BEST_NAME), freeze_pose=1, max_steps=4
+        )
+    )
+    assert joint["step"] == 4
+    end = SiposeNet.from_checkpoint(tmp_path / "joint" / CKPT_NAME)
+    for name, value in start.state_dict().items():
+        same = torch.equal(value, end.state_dict()[name])
+        assert same == name.startswith(("mlp.", "pose_head.")), name  # frozen exactly, the rest trained
+    rng = np.random.default_rng(0)
+    seqs, _ = load_dataset(tiny_data, show_progress=False)
+    cfg = _cfg(tiny_data, tmp_path, batch_size=8)
+    frames = sample_frames(rng, seqs, cfg)
+    assert frames["x"].shape == (8, 1, N_INPUT) and frames["root_seen"].shape == (8, 1)
+    with pytest.raises(TrainError, match="stage"):
+        train(_cfg(tiny_data, tmp_path / "bad", stage="frames"))
