@@ -151,7 +151,12 @@ def _limit_speed(x: State, max_speed_mps: float) -> State:
 
 
 def _on_floor(
-    x: State, floor: tuple[Vec3, float], feet_rel_m: np.ndarray, planted: int | None, gain: float
+    x: State,
+    floor: tuple[Vec3, float],
+    feet_rel_m: np.ndarray,
+    planted: int | None,
+    gain: float,
+    max_lift_m: float = math.inf,
 ) -> State:
     """The floor as physics: the planted foot's height pulled toward the floor by `gain` (of the gap, this
     frame), then no foot below it (the position raised, a downward velocity stopped). feet_rel_m (2, 3):
@@ -166,12 +171,15 @@ def _on_floor(
     lift = 0.0
     if planted is not None:
         lift = -gain * heights[planted]
-    lift = max(lift, -min(heights))  # after it, the lowest foot is at or above the floor
+    lift = max(lift, -min(heights))  # after it, the lowest foot is at or above the floor...
+    lift = min(
+        lift, max_lift_m
+    )  # ...or rises toward it by at most max_lift_m: a wrong pose must not throw it
     if lift == 0.0:
         return x
     pos = tuple(p + lift * u for p, u in zip(pos, up, strict=True))  # type: ignore[assignment]
     v_up = sum(v * u for v, u in zip(vel, up, strict=True))
-    if lift > 0 and v_up < 0 and min(heights) + lift <= 1e-9:  # stopped by the floor
+    if lift > 0 and v_up < 0:  # stopped by the floor
         vel = tuple(v - v_up * u for v, u in zip(vel, up, strict=True))  # type: ignore[assignment]
     return (pos, vel, bias)  # type: ignore[return-value]
 
@@ -223,8 +231,9 @@ class TrackerSettings:
     # The planted foot stays put: while a foot is planted (the same foot as the frame before), it moves at
     # most this fast in the camera frame, and the root follows the pose from it (a foot lock). So the feet do
     # not slide with the frame-to-frame noise of the pose and the camera; the filter's pull is felt at this
-    # rate. 0: no lock.
-    contact_slide_mps: float = 0.5
+    # rate. 0: no lock, the default: with today's pose noise the root hung from the planted foot jumps by up
+    # to 10 cm a frame (the validation subjects' largest step beyond the true motion: 9-21 cm at 0.5 m/s).
+    contact_slide_mps: float = 0.0
     # Past this position std (per axis, m) the root is uncertain (`root_uncertain`; PoseFlags.ROOT_UNCERTAIN):
     # a long dropout's state, honest about itself.
     uncertain_std_m: float = 0.2
@@ -502,7 +511,19 @@ class RootTracker:
             planted = None
             if max(contact_l, contact_r) > s.contact_threshold:
                 planted = 0 if contact_l >= contact_r else 1
-            x = _on_floor(x, self._floor, feet_rel_camera_m, planted, min(1.0, s.floor_gain_per_s * dt_s))
+            # raised by at most this frame's own fall plus the return limit: the feet come from the network's
+            # pose, which can be wrong by a metre (a kneel seen as a standing pose) and must not throw the
+            # root up in one frame, while a root that falls (bad IMU input) is stopped at once
+            up = self._floor[0]
+            fall_m = max(0.0, sum(u * (a - b) for u, a, b in zip(up, self._x[POS], x[POS], strict=True)))
+            x = _on_floor(
+                x,
+                self._floor,
+                feet_rel_camera_m,
+                planted,
+                min(1.0, s.floor_gain_per_s * dt_s),
+                fall_m + s.return_max_correction_mps * dt_s,
+            )
         out = x[POS]
         if feet_rel_camera_m is not None and s.contact_slide_mps > 0:
             out = self._foot_lock(x[POS], feet_rel_camera_m, contact_l, contact_r, s.contact_slide_mps * dt_s)

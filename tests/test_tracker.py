@@ -402,7 +402,7 @@ def test_the_planted_foot_is_locked_in_the_output_not_in_the_filter() -> None:
     the filter's motion by at most that per frame); the filter itself runs as it would without the lock."""
     rng = np.random.default_rng(11)
     n = 160
-    settings = TrackerSettings()
+    settings = TrackerSettings(contact_slide_mps=0.5)  # the lock is off by default
     slide_m = settings.contact_slide_mps * DT_S
     locked, free = RootTracker(settings), RootTracker(TrackerSettings(contact_slide_mps=0.0))
     root = np.array([0.0, 0.1, 3.0])
@@ -433,3 +433,21 @@ def test_the_planted_foot_is_locked_in_the_output_not_in_the_filter() -> None:
     assert np.all(np.diff(offset_m[100:]) <= 1e-12) and offset_m[-1] < offset_m[100]  # ...and it returns
     free_slide_m = np.linalg.norm(np.diff(filt[:60] + feet[:60, 0], axis=0), axis=1)
     assert free_slide_m.max() > 5 * slide_m  # the jitter a lock takes out
+
+
+def test_a_wrong_pose_below_the_floor_raises_the_root_gradually_not_in_a_jump() -> None:
+    """The network's feet suddenly a metre lower (a wrong pose): the floor lifts the root by at most the
+    return limit a frame, so a wrong pose cannot throw the root up; a falling root is still stopped at once
+    (test_bad_imu_input_in_a_long_dropout_is_no_free_fall)."""
+    settings = TrackerSettings()
+    tracker = RootTracker(settings)
+    tracker.set_floor(UP_CAMERA, FLOOR_M)
+    tracker.reset(np.array([0.0, 0.1, 3.0]), np.zeros(3))
+    feet_low = FEET_REL_M + np.array([0.0, 1.0, 0.0])  # camera y is down: 1 m below the floor
+    heights = []
+    for _ in range(90):
+        pos = tracker.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, np.zeros(2), DT_S, None, feet_low)
+        heights.append(float(UP_CAMERA @ pos))
+    steps = np.diff([UP_CAMERA @ np.array([0.0, 0.1, 3.0])] + heights)
+    assert steps.max() <= settings.return_max_correction_mps * DT_S + 1e-9
+    assert heights[-1] - heights[0] > 0.5  # it does rise toward putting the feet on the floor
