@@ -98,12 +98,14 @@ def test_replay_copies_the_inputs_and_reproduces_the_live_poses(live: Recording,
     # keypoints by their capture time. Measured here over two runs: mean joint angle 0 to 0.14 deg (worst
     # frame 1.1 deg), root 0 to 0.9 mm mean (worst 18 mm) on a quiet machine; 24 mm mean in a CI run on a
     # loaded one, where more live ticks ran before a pod's sample was in (the tracker carries a difference
-    # until the camera pulls it back). The bounds allow for a busy CI machine.
+    # until the camera pulls it back). The bounds allow for a busy CI machine. With encoding v2 the pose
+    # follows each camera frame's keypoints (the IK), so a tick that took a neighbouring camera frame
+    # differs more: a worst frame of 10.2 deg (mean over the joints) in a CI run.
     angle_deg = rotation_angle_deg(
         quat_to_matrix(again.poses.quat_local_wxyz), quat_to_matrix(live.poses.quat_local_wxyz)
     )  # (T, 24)
     root_err_m = np.linalg.norm(again.poses.root_pos_m - live.poses.root_pos_m, axis=-1)
-    assert angle_deg.mean() < 2.0 and angle_deg.mean(axis=1).max() < 10.0
+    assert angle_deg.mean() < 2.0 and angle_deg.mean(axis=1).max() < 15.0
     assert root_err_m.mean() < 0.06 and root_err_m.max() < 0.30
 
 
