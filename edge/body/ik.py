@@ -85,8 +85,6 @@ _LIMB_SITES = [c[2] for c in LIMB_CHAINS]
 _LIMB_KP = ([c[3] for c in LIMB_CHAINS], [c[4] for c in LIMB_CHAINS])
 _COLLAR_JOINTS, _COLLAR_SHOULDERS = [c[0] for c in COLLARS], [c[1] for c in COLLARS]
 _COLLAR_KP = [c[2] for c in COLLARS]
-PELVIS_SITE = IMU_SITE_ORDER.index("pelvis")
-HEAD_SITE = IMU_SITE_ORDER.index("head")
 _SHOULDER_KP = (_K["left_shoulder"], _K["right_shoulder"])
 
 

@@ -30,7 +30,8 @@ import numpy as np
 
 from edge.body.shape import MEAN_BODY
 from edge.eval.methods import NEEDS_IMU, NEEDS_KEYPOINTS, EvalInputs, MethodError, Prediction, register_method
-from edge.fusion.step import CONTACT_THRESHOLD, PELVIS, TRUNK, FusionPipeline
+from edge.fusion.encoding import PELVIS, TRUNK
+from edge.fusion.step import CONTACT_THRESHOLD, FusionPipeline
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, TrackerSettings
 
 FUSION_MODEL_NAME = "sipose_fusion"

@@ -11,23 +11,20 @@ import numpy as np
 from edge.body.fk import forward_kinematics
 from edge.body.sensor_sites import SENSOR_SITES
 from edge.body.shape import MEAN_BODY, BodyShape
-from edge.body.skeleton import COCO_TRUNK9, FOOT_JOINTS, IMU_SITE_ORDER
-from edge.fusion.encoding import root_measurement
+from edge.body.skeleton import FOOT_JOINTS
+from edge.fusion.encoding import PELVIS, T_CENTRE_M, T_HALF_RANGE_M, X_SLICES
 from edge.tracker import DEFAULT_TRACKER_SETTINGS, RootTracker, TrackerSettings
 
 CONTACT_THRESHOLD = 0.5  # contact_prob above this is reported as contact
-PELVIS = IMU_SITE_ORDER.index("pelvis")
-TRUNK = list(COCO_TRUNK9)
 
 
-def position_measurement(
-    p_c_m: np.ndarray, conf: np.ndarray, rot_camera_from_pelvis: np.ndarray, shape: BodyShape
-) -> tuple[np.ndarray, np.ndarray | float]:
-    """The tracker's camera position measurement and its confidence, per frame (...,): the network's
-    `root_meas` input (edge.fusion.encoding.root_measurement), the root from the lifted hips and the pelvis
-    pod; confidence 0 (no update: a camera dropout) without both hips."""
-    root_m, conf_mean = root_measurement(p_c_m, conf, rot_camera_from_pelvis, shape)
-    return root_m, (float(conf_mean) if np.ndim(conf_mean) == 0 else conf_mean)
+def position_measurement(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tracker's camera position measurement (..., 3) and its confidence (...,), read back from the
+    network's encoded `root_meas` input x (..., N_INPUT) (edge.fusion.encoding.root_measurement: the root
+    from the lifted hips and the pelvis pod), so a frame computes it once; confidence 0 (no update: a camera
+    dropout) without both hips."""
+    block = np.asarray(x[..., X_SLICES["root_meas"]], dtype=np.float64)
+    return T_CENTRE_M + T_HALF_RANGE_M * block[..., :3], block[..., 3]
 
 
 def pod_lever_camera_m(
@@ -74,8 +71,7 @@ class FusionPipeline:
         self._feet_prev_camera_m: np.ndarray | None = None
         self._lever_before_camera_m: np.ndarray | None = None  # (3,): the last frame's lever
         self._reset_root: tuple[np.ndarray, np.ndarray | None] | None = None  # applied on the next frame
-        self.root_std_m = np.zeros(0)  # the last `run`'s per-frame position std and uncertain flag
-        self.root_uncertain = np.zeros(0, dtype=bool)
+        self.root_uncertain = np.zeros(0, dtype=bool)  # the last `run`'s per frame: the tracker's flag
 
     def set_floor(
         self, rot_camera_from_world: np.ndarray, t_camera_from_world_m: np.ndarray, floor_y_m: float = 0.0
@@ -127,10 +123,10 @@ class FusionPipeline:
         acc_pod_cam = acc_world[..., None, :] @ rot_cw_t  # (..., 1, 3)
         acc_pod_cam = acc_pod_cam[..., 0, :]
         rot_camera_from_root = rot_cw @ rot_world_from_root
-        t_meas, conf_mean = position_measurement(frames.p_c_m, frames.conf, rot_camera_from_root, self.shape)
+        t_meas, conf_mean = position_measurement(x)
         if single:
             acc_pod_cam, rot_camera_from_root = acc_pod_cam[None], rot_camera_from_root[None]
-            t_meas, conf_mean = t_meas[None], np.atleast_1d(conf_mean)
+            t_meas, conf_mean = t_meas[None], conf_mean[None]
             vel_net, contact = out.root_vel_camera_mps[None], out.contact_prob[None]
         else:
             vel_net, contact = out.root_vel_camera_mps, out.contact_prob
@@ -148,8 +144,7 @@ class FusionPipeline:
         feet_rel_pod_m = feet_cam_m - lever_m[:, None, :]
         root_cam_m = np.empty((len(foot_vel_mps), 3))
         root_vel_mps = np.empty((len(foot_vel_mps), 3))
-        self.root_std_m = np.empty(len(foot_vel_mps))  # per frame: the tracker's position std (m)
-        self.root_uncertain = np.empty(len(foot_vel_mps), dtype=bool)  # ... beyond its uncertain_std_m
+        self.root_uncertain = np.empty(len(foot_vel_mps), dtype=bool)  # position std past uncertain_std_m
         tracker = self.tracker
         for t in range(len(foot_vel_mps)):
             root_cam_m[t] = tracker.update(
@@ -157,7 +152,7 @@ class FusionPipeline:
                 foot_vel_rel_pod_mps[t], feet_rel_pod_m[t],
             )  # fmt: skip
             root_vel_mps[t] = tracker.root_vel_camera_mps
-            self.root_std_m[t], self.root_uncertain[t] = tracker.position_std_m, tracker.root_uncertain
+            self.root_uncertain[t] = tracker.root_uncertain
         root_cam_m -= lever_m  # the pod's point back to the root
         root_vel_mps -= lever_vel_mps
         if single:
